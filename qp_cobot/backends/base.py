@@ -1,0 +1,86 @@
+"""The backend interface every robot transport implements (sim, b-CAP, UR RTDE, ...).
+
+It offers exactly what a real robot and a real F/T sensor offer: measured joint state,
+raw wrench samples with their timestamp, a command per control period. The controller
+never sees anything else (no simulator ground truth).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import RobotConfig
+
+
+class BackendError(RuntimeError):
+    """The backend cannot go on (connection lost, robot fault, ...)."""
+
+
+@dataclass
+class JointState:
+    t: float                # [s] time stamp of the measurement (backend clock)
+    q: np.ndarray           # [rad] measured joint positions
+    dq: np.ndarray          # [rad/s] measured joint velocities
+
+
+@dataclass
+class WrenchSample:
+    """Raw F/T reading: the wrench the tool exerts on the sensor, in the sensor frame."""
+
+    t: float                # [s] time stamp of the sample (sensor clock = backend clock)
+    force: np.ndarray       # [N]   f_sensor
+    torque: np.ndarray      # [N·m] tau_sensor (about the sensor frame origin)
+    seq: int = 0            # sample counter: a frozen sensor repeats it
+
+
+class Backend(ABC):
+    """One robot with its wrist F/T sensor.
+
+    Per control cycle the runtime calls ``read_state()``, ``read_wrench()``,
+    ``send(dq, q_target)`` and ``sync()``, in that order.
+    """
+
+    cfg: RobotConfig
+
+    @property
+    def period(self) -> float:
+        """[s] control period."""
+        return self.cfg.period
+
+    @property
+    def command_interface(self) -> str:
+        """'velocity' or 'position' (what the robot's controller accepts)."""
+        return self.cfg.command_interface
+
+    @abstractmethod
+    def read_state(self) -> JointState: ...
+
+    @abstractmethod
+    def read_wrench(self) -> WrenchSample: ...
+
+    @abstractmethod
+    def send(self, dq: np.ndarray, q_target: np.ndarray) -> None:
+        """Command for this period: joint velocities dq [rad/s] and the position target
+        q_target = q_target_prev + dq·dt [rad]. A velocity-interface robot uses dq, a
+        position-streaming robot uses q_target."""
+
+    @abstractmethod
+    def sync(self) -> None:
+        """Wait for the next control period: lock-step physics in simulation,
+        the wall clock (or the robot's period signal) on real hardware."""
+
+    @property
+    def time(self) -> float:
+        """[s] backend clock."""
+        return self.read_state().t
+
+    @property
+    def realtime(self) -> bool:
+        """True when sync() follows the wall clock."""
+        return False
+
+    def close(self) -> None:
+        """Stop and release the robot."""

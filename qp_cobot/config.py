@@ -1,0 +1,322 @@
+"""Robot configuration files (``robots/<name>/config.yaml``).
+
+A robot is a URDF plus one YAML file; adding a robot is adding those two files. Every
+field is validated on load and a bad file raises :class:`ConfigError` naming the file
+and the field, before anything moves.
+
+Frames used in the file:
+  * ``base``   – the robot's base link (world frame of the controller);
+  * ``flange`` – the mechanical interface of the last link;
+  * ``sensor`` – the F/T sensor's measuring frame, given in the flange frame;
+  * ``tcp``    – the tool centre point, given in the sensor frame (the tool is bolted
+    to the sensor); the tool's centre of mass is also given in the sensor frame.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+COMMAND_INTERFACES = ("velocity", "position")
+
+# Where robot folders live: the repository's ``robots/`` (editable install) unless
+# QP_COBOT_ROBOTS points elsewhere.
+REPO_ROOT = Path(__file__).resolve().parents[1]
+ROBOTS_DIR = Path(os.environ.get("QP_COBOT_ROBOTS", REPO_ROOT / "robots"))
+TASKS_DIR = Path(os.environ.get("QP_COBOT_TASKS", REPO_ROOT / "tasks"))
+
+
+class ConfigError(ValueError):
+    """A configuration file is malformed. The message names the file and the field."""
+
+    def __init__(self, path: Path | str, field_name: str, message: str):
+        self.path = str(path)
+        self.field = field_name
+        super().__init__(f"{path}: field '{field_name}': {message}")
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A rigid transform given as translation [m] and roll-pitch-yaw [rad] (URDF order)."""
+
+    xyz: np.ndarray
+    rpy: np.ndarray
+
+    def rotation(self) -> np.ndarray:
+        """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll), as in URDF."""
+        r, p, y = self.rpy
+        cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
+                                  math.cos(y), math.sin(y))
+        return np.array([
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ])
+
+    def matrix(self) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = self.rotation()
+        T[:3, 3] = self.xyz
+        return T
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    pose_in_flange: Pose            # sensor frame in flange frame
+    rate_hz: float                  # [Hz] sample rate of the sensor
+    noise_force_std: float          # [N]   simulated Gaussian noise (sim only)
+    noise_torque_std: float         # [N·m] simulated Gaussian noise (sim only)
+    offset_force: np.ndarray        # [N]   simulated constant bias, sensor frame (sim only)
+    offset_torque: np.ndarray       # [N·m] simulated constant bias, sensor frame (sim only)
+
+
+@dataclass(frozen=True)
+class ToolConfig:
+    mass: float                     # [kg]
+    com_in_sensor: np.ndarray       # [m] centre of mass, sensor frame
+    tcp_in_sensor: Pose             # tool centre point, sensor frame
+    handle_length: float            # [m] sim geometry: handle from sensor to ball centre
+    handle_radius: float            # [m]
+    ball_radius: float              # [m] low-friction ball at the handle's end
+    force_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))   # [N] identified
+    torque_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [N·m] identified
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    timestep: float                 # [s] physics step; must divide the control period
+    servo_kp: np.ndarray            # [N·m/rad] joint servo stiffness
+    servo_kv: np.ndarray            # [N·m·s/rad] joint servo damping
+    armature: np.ndarray            # [kg·m²] reflected rotor inertia
+    seed: int
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    name: str
+    path: Path                      # the config file itself
+    urdf: Path
+    base_frame: str
+    flange_frame: str
+    joints: tuple[str, ...]
+    command_interface: str          # 'velocity' | 'position'
+    period: float                   # [s] control period
+    q_min: np.ndarray               # [rad]
+    q_max: np.ndarray               # [rad]
+    v_max: np.ndarray               # [rad/s]
+    a_max: np.ndarray               # [rad/s²]
+    home: np.ndarray                # [rad]
+    sensor: SensorConfig
+    tool: ToolConfig
+    sim: SimConfig
+
+    @property
+    def nq(self) -> int:
+        return len(self.joints)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+class _Reader:
+    """Typed access to a nested YAML mapping with errors that name file and field."""
+
+    def __init__(self, path: Path, data: dict):
+        self.path = path
+        self.data = data
+
+    def get(self, dotted: str, default=...):
+        node = self.data
+        for key in dotted.split("."):
+            if not isinstance(node, dict) or key not in node:
+                if default is not ...:
+                    return default
+                raise ConfigError(self.path, dotted, "missing")
+            node = node[key]
+        return node
+
+    def string(self, dotted: str, default=...) -> str:
+        v = self.get(dotted, default)
+        if not isinstance(v, str) or not v:
+            raise ConfigError(self.path, dotted, f"expected a non-empty string, got {v!r}")
+        return v
+
+    def number(self, dotted: str, default=..., positive=False, nonneg=False) -> float:
+        v = self.get(dotted, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(self.path, dotted, f"expected a finite number, got {v!r}")
+        if positive and v <= 0:
+            raise ConfigError(self.path, dotted, f"must be > 0, got {v}")
+        if nonneg and v < 0:
+            raise ConfigError(self.path, dotted, f"must be >= 0, got {v}")
+        return float(v)
+
+    def vector(self, dotted: str, n: int, default=..., positive=False) -> np.ndarray:
+        v = self.get(dotted, default)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            v = [v] * n
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            raise ConfigError(self.path, dotted, f"expected a list of {n} numbers, got {v!r}")
+        for i, x in enumerate(v):
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise ConfigError(self.path, f"{dotted}[{i}]", f"expected a finite number, got {x!r}")
+            if positive and x <= 0:
+                raise ConfigError(self.path, f"{dotted}[{i}]", f"must be > 0, got {x}")
+        return np.asarray(v, dtype=float)
+
+    def pose(self, dotted: str, default=...) -> Pose:
+        v = self.get(dotted, default)
+        if not isinstance(v, dict):
+            raise ConfigError(self.path, dotted, "expected a mapping with 'xyz' and 'rpy'")
+        return Pose(self.vector(f"{dotted}.xyz", 3, [0, 0, 0]),
+                    self.vector(f"{dotted}.rpy", 3, [0, 0, 0]))
+
+
+def resolve_robot_path(name_or_path: str | Path) -> Path:
+    """``ur5`` → ``robots/ur5/config.yaml``; a path to a folder or a YAML file is used as is."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") and p.exists():
+        return p
+    if p.is_dir() and (p / "config.yaml").exists():
+        return p / "config.yaml"
+    candidate = ROBOTS_DIR / str(name_or_path) / "config.yaml"
+    if candidate.exists():
+        return candidate
+    known = sorted(d.name for d in ROBOTS_DIR.glob("*") if (d / "config.yaml").exists())
+    raise ConfigError(candidate, "robot", f"unknown robot {name_or_path!r}; known: {known}")
+
+
+def available_robots() -> list[str]:
+    return sorted(d.name for d in ROBOTS_DIR.glob("*") if (d / "config.yaml").exists())
+
+
+def resolve_package_uri(uri: str) -> Path:
+    """``package://example-robot-data/robots/...`` → the installed share directory."""
+    prefix = "package://"
+    if not uri.startswith(prefix):
+        return Path(uri)
+    pkg, _, rest = uri[len(prefix):].partition("/")
+    for share in _share_dirs():
+        cand = share / pkg / rest
+        if cand.exists():
+            return cand
+    raise FileNotFoundError(f"cannot resolve {uri}: package '{pkg}' not found in {_share_dirs()}")
+
+
+def _share_dirs() -> list[Path]:
+    import sys
+    dirs = []
+    for sp in sys.path:
+        d = Path(sp) / "cmeel.prefix" / "share"
+        if d.is_dir():
+            dirs.append(d)
+    return dirs
+
+
+def load_robot_config(name_or_path: str | Path) -> RobotConfig:
+    """Load and validate a robot config; raises :class:`ConfigError` on any bad field."""
+    path = resolve_robot_path(name_or_path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(path, "<file>", f"not valid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(path, "<file>", "top level must be a mapping")
+    r = _Reader(path, data)
+
+    name = r.string("name")
+    urdf_value = r.string("urdf")
+    urdf = (resolve_package_uri(urdf_value) if urdf_value.startswith("package://")
+            else (path.parent / urdf_value).resolve())
+    if not urdf.exists():
+        raise ConfigError(path, "urdf", f"file not found: {urdf}")
+
+    joints = r.get("joints")
+    if not isinstance(joints, list) or not joints or not all(isinstance(j, str) for j in joints):
+        raise ConfigError(path, "joints", "expected a non-empty list of joint names")
+    n = len(joints)
+
+    iface = r.string("command_interface")
+    if iface not in COMMAND_INTERFACES:
+        raise ConfigError(path, "command_interface",
+                          f"unknown command interface {iface!r}; expected one of {COMMAND_INTERFACES}")
+    period = r.number("control_period_s", positive=True)
+
+    q_min = r.vector("limits.position_lower", n)
+    q_max = r.vector("limits.position_upper", n)
+    for i in range(n):
+        if not q_min[i] < q_max[i]:
+            raise ConfigError(path, f"limits.position_lower[{i}]",
+                              f"must be below position_upper ({q_min[i]} >= {q_max[i]})")
+    v_max = r.vector("limits.velocity", n, positive=True)
+    a_max = r.vector("limits.acceleration", n, positive=True)
+    home = r.vector("home", n)
+    for i in range(n):
+        if not q_min[i] <= home[i] <= q_max[i]:
+            raise ConfigError(path, f"home[{i}]", f"{home[i]} outside [{q_min[i]}, {q_max[i]}]")
+
+    sensor = SensorConfig(
+        pose_in_flange=r.pose("ft_sensor.pose_in_flange", {}),
+        rate_hz=r.number("ft_sensor.rate_hz", positive=True),
+        noise_force_std=r.number("ft_sensor.noise_force_std", 0.0, nonneg=True),
+        noise_torque_std=r.number("ft_sensor.noise_torque_std", 0.0, nonneg=True),
+        offset_force=r.vector("ft_sensor.offset_force", 3, [0, 0, 0]),
+        offset_torque=r.vector("ft_sensor.offset_torque", 3, [0, 0, 0]),
+    )
+    mass = r.number("tool.mass")
+    if mass < 0:
+        raise ConfigError(path, "tool.mass", f"must be >= 0 (a tool has no negative mass), got {mass}")
+    tool = ToolConfig(
+        mass=mass,
+        com_in_sensor=r.vector("tool.com_in_sensor", 3),
+        tcp_in_sensor=r.pose("tool.tcp_in_sensor"),
+        handle_length=r.number("tool.handle_length", 0.12, positive=True),
+        handle_radius=r.number("tool.handle_radius", 0.015, positive=True),
+        ball_radius=r.number("tool.ball_radius", 0.012, positive=True),
+        force_offset=r.vector("tool.force_offset", 3, [0, 0, 0]),
+        torque_offset=r.vector("tool.torque_offset", 3, [0, 0, 0]),
+    )
+    timestep = r.number("sim.timestep", 0.0005, positive=True)
+    ratio = period / timestep
+    if abs(ratio - round(ratio)) > 1e-6:
+        raise ConfigError(path, "sim.timestep",
+                          f"{timestep} s does not divide control_period_s {period} s")
+    sim = SimConfig(
+        timestep=timestep,
+        servo_kp=r.vector("sim.servo_kp", n, 20000.0, positive=True),
+        servo_kv=r.vector("sim.servo_kv", n, 400.0, positive=True),
+        armature=r.vector("sim.armature", n, 0.1),
+        seed=int(r.number("sim.seed", 0)),
+    )
+
+    frames = r.get("frames")
+    if not isinstance(frames, dict):
+        raise ConfigError(path, "frames", "expected a mapping with 'base' and 'flange'")
+    base_frame = r.string("frames.base")
+    flange_frame = r.string("frames.flange")
+    cfg = RobotConfig(name=name, path=path, urdf=urdf, base_frame=base_frame,
+                      flange_frame=flange_frame, joints=tuple(joints), command_interface=iface,
+                      period=period, q_min=q_min, q_max=q_max, v_max=v_max, a_max=a_max,
+                      home=home, sensor=sensor, tool=tool, sim=sim)
+    _check_urdf_names(cfg)
+    return cfg
+
+
+def _check_urdf_names(cfg: RobotConfig) -> None:
+    """Frames and joints named in the config must exist in the URDF."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(cfg.urdf).getroot()
+    links = {e.get("name") for e in root.findall("link")}
+    joints = {e.get("name") for e in root.findall("joint")}
+    for key, frame in (("frames.base", cfg.base_frame), ("frames.flange", cfg.flange_frame)):
+        if frame not in links:
+            raise ConfigError(cfg.path, key, f"frame {frame!r} is not a link of {cfg.urdf.name}")
+    for i, j in enumerate(cfg.joints):
+        if j not in joints:
+            raise ConfigError(cfg.path, f"joints[{i}]", f"joint {j!r} is not in {cfg.urdf.name}")

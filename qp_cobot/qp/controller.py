@@ -1,0 +1,250 @@
+"""One small dense QP per control cycle (SPEC §3):
+
+    minimise   Σ_i ‖W_i (J_i q̇ − v_i)‖²            (tasks, incl. posture and damping)
+    subject to lb ≤ q̇ ≤ ub                           (joint position/velocity/acceleration)
+               lo ≤ A q̇ ≤ hi                         (TCP speed cap, virtual walls)
+
+i.e. ½ q̇ᵀ H q̇ + fᵀ q̇ with H = 2 Σ J_iᵀW_i²J_i and f = −2 Σ J_iᵀW_i² v_i.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..robot_model import RobotModel
+from .limits import INF, Limit, TcpSpeedLimit  # noqa: F401
+from .solvers import QPError, QPSolver, make_solver
+from .tasks import Task
+
+
+@dataclass
+class SolveInfo:
+    status: str = "not solved"      # 'ok' | 'ok (tcp cap blended)' | error message
+    solve_time_s: float = 0.0       # [s] QP build + solve of the last cycle
+    n_rows: int = 0                 # general inequality rows in the last QP
+    solves: int = 0                 # QP solves in the last cycle (2 when the cap blended)
+    active: list[str] = field(default_factory=list)
+
+
+class Controller:
+    """Tasks + limits → q̇ [rad/s] for one cycle. The model must be updated at the
+    measured q before :meth:`solve` (the runtime does it once per cycle)."""
+
+    def __init__(self, model: RobotModel, tasks: list[Task], limits: list[Limit],
+                 solver: str | QPSolver = "daqp"):
+        self.model = model
+        self.tasks = list(tasks)
+        self.limits = list(limits)
+        self.solver = make_solver(solver) if isinstance(solver, str) else solver
+        self.n = model.nq
+        self.info = SolveInfo()
+        self._box = sorted((lim for lim in self.limits if lim.box), key=lambda x: x.priority)
+        self._rows = [lim for lim in self.limits if not lim.box]
+        self._H = np.zeros((self.n, self.n))
+        self._f = np.zeros(self.n)
+        self._diag = np.arange(self.n)
+        self.lb = np.zeros(self.n)
+        self.ub = np.zeros(self.n)
+        self._box_bounds: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._caps: list[TcpSpeedLimit] = []
+        self._rows_now: list = []
+        self._rows_used: list = []
+        self._jac: list = [None] * len(self.tasks)
+        self._Hdiag = np.einsum("ii->i", self._H)     # writable view of H's diagonal
+        self._free_lo = np.full(self.n, -INF)
+        self._free_hi = np.full(self.n, INF)
+        self.dq = np.zeros(self.n)
+        self._details_fresh = True
+
+    # ------------------------------------------------------------------ set-up
+    def add_task(self, task: Task) -> Task:
+        self.tasks.append(task)
+        self._jac.append(None)
+        return task
+
+    def remove_task(self, task: Task) -> None:
+        self.tasks.remove(task)
+        self._jac.pop()
+
+    def add_limit(self, limit: Limit) -> Limit:
+        self.limits.append(limit)
+        if limit.box:
+            self._box = sorted(self._box + [limit], key=lambda x: x.priority)
+        else:
+            self._rows.append(limit)
+        return limit
+
+    def remove_limit(self, limit: Limit) -> None:
+        self.limits.remove(limit)
+        if limit in self._box:
+            self._box.remove(limit)
+        else:
+            self._rows.remove(limit)
+
+    def task(self, name: str) -> Task:
+        for t in self.tasks:
+            if t.name == name:
+                return t
+        raise KeyError(name)
+
+    # ------------------------------------------------------------------ the cycle
+    def solve(self, dq_prev: np.ndarray, dt: float) -> np.ndarray:
+        """q̇ [rad/s] for this cycle. Raises :class:`QPError` (never returns NaN)."""
+        t0 = time.perf_counter()
+        model = self.model
+        q = model.q
+        H = self._H
+        f = self._f
+        H.fill(0.0)
+        f.fill(0.0)
+        Hdiag = self._Hdiag
+        jac = self._jac
+        for i, task in enumerate(self.tasks):
+            J, v = task.compute(model, dq_prev, dt)
+            task.reference = v
+            w = task.weight
+            if task.diagonal:
+                w2 = w * w
+                Hdiag += w2
+                f -= w2 * v
+                jac[i] = None
+            else:
+                Jw2 = J.T * (w * w)              # n×m
+                H += Jw2 @ J
+                f -= Jw2 @ v
+                jac[i] = J
+
+        # box: intersect in priority order, clipping lower-priority bounds into the box
+        lo = hi = None
+        bb = self._box_bounds
+        for lim in self._box:
+            lb_i, ub_i = lim.bounds(model, q, dq_prev, dt)
+            bb[lim.name] = (lb_i, ub_i)
+            if lo is None:
+                lo, hi = lb_i, ub_i
+            else:
+                lo, hi = (np.minimum(np.maximum(lb_i, lo), hi),
+                          np.maximum(np.minimum(ub_i, hi), lo))
+        if lo is None:
+            lo, hi = self._free_lo, self._free_hi
+        self.lb, self.ub = lo, hi
+
+        rows = self._rows_now
+        rows.clear()
+        caps = self._caps
+        caps.clear()
+        for lim in self._rows:
+            if lim.is_cap:
+                if not lim.may_bind(model, lo, hi):
+                    continue
+                caps.append(lim)
+            rows.append(lim.rows(model, q, dq_prev, dt))
+        A, rlo, rhi = self._stack(rows)
+        if not np.isfinite(f @ f + H.sum()):
+            raise QPError("non-finite task data (NaN in a reference or the joint state?)")
+        H *= 2.0
+        f *= 2.0
+        dq = self.solver.solve(H, f, lo, hi, A, rlo, rhi)
+        solves = 1
+        status = "ok"
+        if caps and any(c.exceeds(dq) for c in caps):
+            inner = [lim.rows(model, q, dq_prev, dt, inner=lim.is_cap) for lim in self._rows
+                     if lim in caps or not lim.is_cap]
+            Ai, loi, hii = self._stack(inner)
+            dq_in = self.solver.solve(H, f, lo, hi, Ai, loi, hii)
+            solves += 1
+            for c in caps:
+                if c.exceeds(dq):
+                    dq = c.blend(dq_in, dq)
+            status = "ok (tcp cap blended)"
+        if not np.isfinite(dq @ dq):
+            raise QPError(f"{self.solver.name} returned a non-finite solution")
+        self.dq = dq
+        self._rows_used = list(rows)
+        self._details_fresh = False
+        self.info = SolveInfo(status, time.perf_counter() - t0,
+                              0 if A is None else A.shape[0], solves)
+        return dq
+
+    @staticmethod
+    def _stack(rows):
+        if not rows:
+            return None, None, None
+        if len(rows) == 1:
+            return rows[0]
+        return (np.vstack([r[0] for r in rows]), np.concatenate([r[1] for r in rows]),
+                np.concatenate([r[2] for r in rows]))
+
+    def update_details(self, tol: float = 1e-7) -> None:
+        """Residual of every task and activity of every limit for the last solve
+        (computed on demand, off the hot path)."""
+        if self._details_fresh:
+            return
+        dq = self.dq
+        for task, J in zip(self.tasks, self._jac):
+            if task.reference is not None:
+                task.residual = (dq if J is None else J @ dq) - task.reference
+        for lim in self._box:
+            lb_i, ub_i = self._box_bounds[lim.name]
+            at_lo = np.abs(dq - lb_i) < tol
+            at_hi = np.abs(dq - ub_i) < tol
+            lim.active = bool(at_lo.any() or at_hi.any())
+            lim.activity = ",".join(f"q{j}{'-' if at_lo[j] else '+'}"
+                                    for j in np.flatnonzero(at_lo | at_hi))
+        used = iter(self._rows_used)
+        for lim in self._rows:
+            if lim.is_cap:
+                if lim.Jv is not None:
+                    lim.speed = float(np.linalg.norm(lim.Jv @ dq))
+                lim.active = lim.speed >= lim.v_max * (1 - 1e-6)
+                lim.activity = f"|v|={lim.speed * 1e3:.1f} mm/s of {lim.v_max * 1e3:.0f}"
+                if lim in self._caps:
+                    next(used)
+                continue
+            Ai, loi, hii = next(used)
+            val = Ai @ dq
+            lim.active = bool((np.abs(val - hii) < tol).any() or (np.abs(val - loi) < tol).any())
+            lim.activity = f"slack={float(np.min(hii - val)):.3g}"
+        self.info.active = [lim.name for lim in self.limits if lim.active]
+        self._details_fresh = True
+
+    # ------------------------------------------------------------------ introspection
+    def report(self) -> str:
+        """Each task's weight, reference and residual; each limit's activity."""
+        self.update_details()
+        lines = [f"QP [{self.solver.name}] status={self.info.status} "
+                 f"t={self.info.solve_time_s * 1e6:.1f} us rows={self.info.n_rows} "
+                 f"solves={self.info.solves}"]
+        lines.append(f"  {'task':<22}{'weight':>10}  {'|reference|':>12}  {'|residual|':>12}")
+        for t in self.tasks:
+            w = t.weight if np.ndim(t.weight) == 0 else float(np.max(t.weight))
+            ref = float(np.linalg.norm(t.reference)) if t.reference is not None else float("nan")
+            lines.append(f"  {t.name:<22}{w:>10.3g}  {ref:>12.4g}  {t.residual_norm():>12.4g}")
+        lines.append(f"  {'limit':<22}{'active':>10}  detail")
+        for lim in self.limits:
+            lines.append(f"  {lim.name:<22}{('yes' if lim.active else 'no'):>10}  {lim.activity}")
+        return "\n".join(lines)
+
+    def residuals(self) -> dict[str, float]:
+        self.update_details()
+        return {t.name: t.residual_norm() for t in self.tasks}
+
+    def __repr__(self) -> str:
+        return (f"Controller(solver={self.solver.name!r}, tasks={self.tasks!r}, "
+                f"limits={self.limits!r})")
+
+
+def decelerate(dq_prev: np.ndarray, a_max: np.ndarray, dt: float) -> np.ndarray:
+    """Safe command when the QP fails: q̇_prev scaled by one factor s ∈ [0, 1) so that no
+    joint changes by more than a_max·dt this cycle (keeps the Cartesian direction)."""
+    dq_prev = np.nan_to_num(np.asarray(dq_prev, dtype=float))
+    mag = np.abs(dq_prev)
+    if not mag.any():
+        return np.zeros_like(dq_prev)
+    with np.errstate(divide="ignore"):
+        room = np.where(mag > 0, a_max * dt / mag, np.inf)
+    s = max(0.0, 1.0 - float(room.min()))
+    return s * dq_prev

@@ -1,0 +1,219 @@
+"""QP tasks: each is a set of rows J q̇ ≈ v with a weight (SPEC §3).
+
+A task contributes ‖W (J q̇ − v)‖² to the cost, with W = diag(weight). ``compute`` is
+called once per cycle after the robot model was updated at the measured q, and returns
+(J, v): J maps q̇ [rad/s] to the task rows, v is the reference of those rows.
+After the solve the controller stores the residual J q̇ − v on the task.
+
+Frames: twists are [v; ω] ([m/s]; [rad/s]) of the task frame's origin. ``expressed_in``
+picks the coordinates: ``"world"`` (the robot base frame), ``"local"`` (the moving frame
+itself, e.g. the TCP) or a fixed 3×3 rotation R_world_task (e.g. the seed's task frame,
+Fig. 4.8), which can be updated every cycle with :meth:`FrameTask.set_task_frame`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from ..robot_model import RobotModel
+
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+
+def _axis_mask(axes) -> np.ndarray:
+    """'xyz', ('x','rz') or a 6-vector of bools → row indices into [v; ω]."""
+    if isinstance(axes, str):
+        if axes == "all":
+            return np.arange(6)
+        tokens = []
+        s = axes.replace(",", " ").split()
+        for tok in s:
+            if tok in AXES:
+                tokens.append(tok)
+            else:  # 'xyz' shorthand
+                for ch in tok:
+                    if ch not in "xyz":
+                        raise ValueError(f"unknown axis {tok!r}; use {AXES}")
+                    tokens.append(ch)
+        return np.array(sorted({AXES.index(t) for t in tokens}), dtype=int)
+    arr = np.asarray(axes)
+    if arr.dtype == bool:
+        if arr.shape != (6,):
+            raise ValueError("an axis mask must have 6 entries")
+        return np.flatnonzero(arr)
+    return np.array(sorted({AXES.index(t) for t in axes}), dtype=int)
+
+
+class Task:
+    """Base class. Subclasses set ``self.n_rows`` and implement ``compute``."""
+
+    name: str = "task"
+    diagonal: bool = False   # J is the identity (posture/damping): assembled on the diagonal
+
+    def __init__(self, weight):
+        self.weight = weight
+        self.residual: np.ndarray | None = None
+        self.reference: np.ndarray | None = None
+
+    @property
+    def weight(self) -> np.ndarray | float:
+        return self._weight
+
+    @weight.setter
+    def weight(self, w) -> None:
+        w_arr = np.asarray(w, dtype=float)
+        if np.any(~np.isfinite(w_arr)) or np.any(w_arr < 0):
+            raise ValueError(f"{self.name}: weight must be finite and >= 0, got {w}")
+        self._weight = w_arr if w_arr.ndim else float(w_arr)
+
+    def compute(self, model: RobotModel, dq_prev: np.ndarray, dt: float):
+        raise NotImplementedError
+
+    def residual_norm(self) -> float:
+        return float(np.linalg.norm(self.residual)) if self.residual is not None else float("nan")
+
+
+class FrameTask(Task):
+    """Velocity task on a frame's twist, on selected axes, in a chosen frame.
+
+    Reference: v = v_ff + K (pose error) on the selected axes, where v_ff is a feed-forward
+    twist and the pose error (if a target is set) is e_p = p_target − p [m] and
+    e_R = log3(R_target Rᵀ) [rad], both in world and rotated into ``expressed_in``.
+    With no target this is a pure velocity task (admittance laws (3.7)–(3.8) use it).
+
+    Rows: J_E = blockdiag(R_world_Eᵀ, R_world_Eᵀ) · J_world_aligned, restricted to ``axes``.
+    """
+
+    name = "frame"
+
+    def __init__(self, frame: str = "tcp", weight=1.0, axes="all", expressed_in="world",
+                 position_gain: float = 0.0, orientation_gain: float = 0.0, name: str | None = None):
+        self.name = name or f"frame[{frame}]"
+        super().__init__(weight)
+        self.frame = frame
+        self.rows = _axis_mask(axes)
+        self.n_rows = len(self.rows)
+        self.expressed_in = expressed_in
+        self._R_world_task = None if isinstance(expressed_in, str) else np.asarray(expressed_in)
+        self.position_gain = position_gain          # [1/s]
+        self.orientation_gain = orientation_gain    # [1/s]
+        self.twist_ff = np.zeros(6)                 # feed-forward, in `expressed_in` coords
+        self.T_world_target: np.ndarray | None = None
+        self._fid = None
+        self._J6 = np.zeros((6, 0))
+        self.error = np.zeros(6)                    # last pose error (world) [m; rad]
+
+    def set_task_frame(self, R_world_task: np.ndarray) -> None:
+        """Express the rows in a (moving) task frame R_world_task."""
+        self.expressed_in = "task"
+        self._R_world_task = np.asarray(R_world_task, dtype=float)
+
+    def set_velocity(self, twist: np.ndarray) -> None:
+        """Feed-forward twist [v; ω] in ``expressed_in`` coordinates, no pose feedback."""
+        self.twist_ff = np.asarray(twist, dtype=float)
+        self.T_world_target = None
+
+    def set_target(self, T_world_target: np.ndarray, twist_ff: np.ndarray | None = None) -> None:
+        """Track a pose (4×4, world) with feed-forward twist (``expressed_in`` coords)."""
+        self.T_world_target = np.asarray(T_world_target, dtype=float)
+        self._p_target = self.T_world_target[:3, 3].copy()
+        self._R_target = self.T_world_target[:3, :3].copy()
+        self._gains = np.repeat([self.position_gain, self.orientation_gain], 3)
+        self.twist_ff = np.zeros(6) if twist_ff is None else np.asarray(twist_ff, dtype=float)
+
+    def _rotation(self, model: RobotModel, fid: int):
+        if self.expressed_in == "world":
+            return None
+        if self.expressed_in == "local":
+            return model.data.oMf[fid].rotation
+        return self._R_world_task
+
+    def compute(self, model: RobotModel, dq_prev, dt):
+        if self._fid is None:
+            self._fid = model.frame_id(self.frame)
+        fid = self._fid
+        J = model.jacobian_world_aligned(fid)
+        R = self._rotation(model, fid)
+        if self.T_world_target is not None:
+            oMf = model.data.oMf[fid]
+            e = self.error
+            e[:3] = self._p_target - oMf.translation
+            e[3:] = pin.log3(self._R_target @ oMf.rotation.T)
+            if R is None:
+                v = self.twist_ff + self._gains * e
+            else:
+                fb = self._gains * e
+                v = self.twist_ff + np.concatenate((R.T @ fb[:3], R.T @ fb[3:]))
+        else:
+            v = self.twist_ff
+        if R is not None:
+            RT = R.T
+            J = np.vstack((RT @ J[:3], RT @ J[3:]))
+        self._J6 = J
+        if self.n_rows == 6:
+            return J, v
+        return J[self.rows], v[self.rows]
+
+    def commanded_twist(self, dq: np.ndarray) -> np.ndarray:
+        """Twist J q̇ (in ``expressed_in`` coords, all 6 axes) of a joint velocity,
+        with the Jacobian of the last compute (e.g. what was commanded last cycle)."""
+        return self._J6 @ dq
+
+    def __repr__(self) -> str:
+        axes = "".join(AXES[i] + " " for i in self.rows).strip()
+        return (f"FrameTask({self.frame!r}, axes=[{axes}], in={self.expressed_in!r}, "
+                f"weight={self.weight}, kp={self.position_gain}, kr={self.orientation_gain})")
+
+
+class PostureTask(Task):
+    """Joint posture / joint trajectory: q̇ ≈ q̇_ff + K (q_target − q) [rad/s].
+
+    J = I (assembled on the diagonal). As a small-weight posture it keeps the null space
+    tidy; with a high weight and a feed-forward it tracks a joint trajectory.
+    """
+
+    name = "posture"
+    diagonal = True
+
+    def __init__(self, q_target: np.ndarray, weight=1e-2, gain: float = 1.0,
+                 name: str | None = None):
+        if name:
+            self.name = name
+        super().__init__(weight)
+        self.q_target = np.asarray(q_target, dtype=float)
+        self.dq_ff = None          # [rad/s] optional feed-forward
+        self.gain = gain           # [1/s]
+        self.n_rows = len(self.q_target)
+
+    def set_target(self, q_target: np.ndarray, dq_ff: np.ndarray | None = None) -> None:
+        self.q_target = np.asarray(q_target, dtype=float)
+        self.dq_ff = None if dq_ff is None else np.asarray(dq_ff, dtype=float)
+
+    def compute(self, model, dq_prev, dt):
+        v = self.gain * (self.q_target - model.q)
+        if self.dq_ff is not None:
+            v += self.dq_ff
+        return None, v
+
+    def __repr__(self) -> str:
+        return f"PostureTask({self.name!r}, weight={self.weight}, gain={self.gain})"
+
+
+class DampingTask(Task):
+    """Damping (singularity-robust regularisation): q̇ ≈ 0, cost λ²‖q̇‖², λ = weight."""
+
+    name = "damping"
+    diagonal = True
+
+    def __init__(self, weight=1e-3):
+        super().__init__(weight)
+        self._zero = None
+
+    def compute(self, model, dq_prev, dt):
+        if self._zero is None or len(self._zero) != model.nq:
+            self._zero = np.zeros(model.nq)
+        return None, self._zero
+
+    def __repr__(self) -> str:
+        return f"DampingTask(lambda={self.weight})"

@@ -1,0 +1,218 @@
+"""The control loop: runs a skill at the robot's period against any backend (SPEC §4).
+
+One cycle:
+    backend.read_state() → q, q̇          backend.read_wrench() → raw wrench
+    model.update(q); wrench pipeline (bias, gravity, low-pass) in the world frame
+    skill.update(ctx) sets task references → controller.solve() → q̇ command
+    backend.send(q̇, q_target = q_target_prev + q̇·dt); log one record; backend.sync()
+
+In simulation sync() advances the physics (lock-step, deterministic, as fast as the CPU
+allows); on hardware it waits for the next period. When the QP fails, the skill raises,
+or the input is bad, the loop sends a controlled stop: the previous command scaled down
+within the acceleration limits every cycle until zero — never NaN.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+import numpy as np
+
+from .backends.base import Backend, BackendError, JointState
+from .qp import Controller, DampingTask, PostureTask, QPError, Task, decelerate, standard_limits
+from .qp.limits import Limit
+from .robot_model import RobotModel
+from .wrench import SensorFault, WrenchPipeline, WrenchState
+
+
+class SkillStatus(Enum):
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+
+
+class SkillError(RuntimeError):
+    """A skill cannot go on (bad input, unreachable target, ...)."""
+
+
+@dataclass
+class CycleContext:
+    k: int                        # cycle index
+    t: float                      # [s] time since the skill started
+    dt: float                     # [s] control period
+    state: JointState             # measured
+    wrench: WrenchState           # compensated wrench, world frame
+    model: RobotModel             # updated at state.q
+    dq_prev: np.ndarray           # [rad/s] command sent last cycle
+    controller: Controller | None = None
+
+
+class Skill:
+    """A behaviour: its tasks (and extra limits) and a per-cycle law setting references."""
+
+    name = "skill"
+
+    def setup(self, model: RobotModel) -> tuple[list[Task], list[Limit]]:
+        """Tasks and extra limits of this skill (called once, before the first cycle)."""
+        return [], []
+
+    def start(self, ctx: CycleContext) -> None:
+        """First cycle: the measured state is known."""
+
+    def update(self, ctx: CycleContext) -> SkillStatus:
+        raise NotImplementedError
+
+    def metrics(self) -> dict:
+        """Figures the skill measured (for the CLI's JSON)."""
+        return {}
+
+
+@dataclass
+class RunResult:
+    status: str                        # 'done' | 'stopped' | 'timeout'
+    reason: str = ""
+    cycles: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    cycle_us: np.ndarray = field(default_factory=lambda: np.zeros(0))   # controller work
+    limit_violations: int = 0
+    nan_commands: int = 0
+    log_path: str | None = None
+    metrics: dict = field(default_factory=dict)
+
+
+class Runtime:
+    """Runs skills on a backend with one QP per cycle."""
+
+    def __init__(self, backend: Backend, model: RobotModel | None = None, solver: str = "daqp",
+                 tcp_speed: float | None = None, posture_weight: float = 1e-2,
+                 damping: float = 1e-3, log_path: str | Path | None = None,
+                 lowpass_gain: float = 20.0, verbose: bool = False):
+        self.backend = backend
+        self.cfg = backend.cfg
+        self.model = model or RobotModel(self.cfg)
+        self.solver = solver
+        self.tcp_speed = tcp_speed
+        self.posture_weight = posture_weight
+        self.damping = damping
+        self.pipeline = WrenchPipeline(self.cfg.tool, lowpass_gain)
+        self.log_path = Path(log_path) if log_path else None
+        self.verbose = verbose
+        self.dq_cmd = np.zeros(self.cfg.nq)      # [rad/s] last command sent
+        self.q_target: np.ndarray | None = None  # [rad] position-interface target
+        self.controller: Controller | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def build_controller(self, skill: Skill) -> Controller:
+        tasks, extra = skill.setup(self.model)
+        base = [PostureTask(self.cfg.home, weight=self.posture_weight, gain=1.0),
+                DampingTask(self.damping)]
+        limits = standard_limits(self.cfg, tcp_speed=self.tcp_speed) + list(extra)
+        return Controller(self.model, list(tasks) + base, limits, solver=self.solver)
+
+    def _check_command(self, dq: np.ndarray, dq_prev: np.ndarray, dt: float) -> int:
+        """Count limit violations of a command (tolerance 1e-9 relative)."""
+        cfg = self.cfg
+        viol = int(np.any(np.abs(dq) > cfg.v_max * (1 + 1e-9) + 1e-12))
+        viol += int(np.any(np.abs(dq - dq_prev) > cfg.a_max * dt * (1 + 1e-9) + 1e-12))
+        return viol
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, skill: Skill, max_time: float = 60.0, log=None) -> RunResult:
+        """Run ``skill`` until it is done, fails, or ``max_time`` [s] of robot time passed."""
+        from .log import RunLog
+
+        cfg = self.cfg
+        dt = self.backend.period
+        ctl = self.build_controller(skill)
+        self.controller = ctl
+        own_log = None
+        if log is None and self.log_path is not None:
+            own_log = log = RunLog(self.log_path, cfg.name, list(cfg.joints),
+                                   meta={"period_s": dt, "skill": skill.name,
+                                         "command_interface": cfg.command_interface,
+                                         "solver": ctl.solver.name})
+        result = RunResult(status="running", log_path=str(log.path) if log else None)
+        cycle_us = []
+        wall0 = time.perf_counter()
+        k = 0
+        stopping = False
+        dq_prev = self.dq_cmd
+        t_start = None
+        try:
+            while True:
+                state = self.backend.read_state()
+                if t_start is None:
+                    t_start = state.t
+                if not (np.isfinite(state.q).all() and np.isfinite(state.dq).all()):
+                    raise BackendError("joint state contains NaN/inf")
+                if self.q_target is None:
+                    self.q_target = state.q.copy()
+                t0 = time.perf_counter()
+                self.model.update(state.q)
+                if not stopping:
+                    try:
+                        sample = self.backend.read_wrench()
+                        wrench = self.pipeline.process(sample, self.model.R_world("sensor"), dt)
+                        ctx = CycleContext(k, state.t - t_start, dt, state, wrench, self.model,
+                                           dq_prev, ctl)
+                        if k == 0:
+                            skill.start(ctx)
+                        status = skill.update(ctx)
+                        if status is SkillStatus.RUNNING:
+                            dq = ctl.solve(dq_prev, dt)
+                        else:
+                            stopping = True
+                            result.status = "done" if status is SkillStatus.DONE else "stopped"
+                            result.reason = result.reason or f"skill {status.value}"
+                            dq = decelerate(dq_prev, cfg.a_max, dt)
+                    except (QPError, SensorFault, SkillError) as exc:
+                        stopping = True
+                        result.status = "stopped"
+                        result.reason = f"{type(exc).__name__}: {exc}"
+                        print(f"qp_cobot: controlled stop: {result.reason}", file=sys.stderr)
+                        dq = decelerate(dq_prev, cfg.a_max, dt)
+                        wrench = self.pipeline.state
+                else:
+                    dq = decelerate(dq_prev, cfg.a_max, dt)
+                    wrench = self.pipeline.state
+                cycle_us.append((time.perf_counter() - t0) * 1e6)
+                if not np.isfinite(dq).all():      # last line of defence: never send NaN
+                    result.nan_commands += 1
+                    dq = decelerate(dq_prev, cfg.a_max, dt)
+                result.limit_violations += self._check_command(dq, dq_prev, dt)
+                self.q_target = self.q_target + dq * dt
+                self.backend.send(dq, self.q_target)
+                if log is not None:
+                    log.record(state.t, q=state.q, dq=state.dq, command=dq,
+                               q_target=self.q_target, wrench_raw=wrench.raw,
+                               wrench_comp=wrench.wrench_world, skill=skill.name,
+                               residuals=(ctl.residuals() if not stopping else {}),
+                               status=ctl.info.status if not stopping else result.reason)
+                dq_prev = dq
+                self.dq_cmd = dq
+                k += 1
+                self.backend.sync()
+                if stopping and not np.any(dq):
+                    break
+                if state.t - t_start > max_time and not stopping:
+                    stopping = True
+                    result.status = "timeout"
+                    result.reason = f"max_time {max_time} s reached"
+        except BackendError as exc:
+            result.status = "stopped"
+            result.reason = f"BackendError: {exc}"
+            print(f"qp_cobot: backend failure: {exc}", file=sys.stderr)
+        finally:
+            if own_log is not None:
+                own_log.close()
+        result.cycles = k
+        result.sim_time_s = k * dt
+        result.wall_time_s = time.perf_counter() - wall0
+        result.cycle_us = np.asarray(cycle_us)
+        result.metrics = skill.metrics()
+        return result

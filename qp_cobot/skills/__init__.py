@@ -1,0 +1,1 @@
+"""Skills: behaviours that set task references each cycle."""
