@@ -15,8 +15,9 @@ __all__ = [
 
 def standard_limits(cfg, tcp_speed: float | None = None, walls=()):
     """The robot's joint limits from its config, optionally a TCP speed cap [m/s] and walls."""
-    lims = [JointPositionLimit(cfg.q_min, cfg.q_max, a_max=cfg.a_max),
-            JointVelocityLimit(cfg.v_max), JointAccelerationLimit(cfg.a_max)]
+    pos = JointPositionLimit(cfg.q_min, cfg.q_max, a_max=cfg.a_max)
+    pos.set_far_speed(cfg.v_max)
+    lims = [pos, JointVelocityLimit(cfg.v_max), JointAccelerationLimit(cfg.a_max)]
     if tcp_speed is not None:
         lims.append(TcpSpeedLimit(tcp_speed))
     lims.extend(walls)

@@ -151,11 +151,15 @@ class Controller:
         solves = 1
         status = "ok"
         if caps and any(c.exceeds(dq) for c in caps):
-            inner = [lim.rows(model, q, dq_prev, dt, inner=lim.is_cap) for lim in self._rows
-                     if lim in caps or not lim.is_cap]
-            Ai, loi, hii = self._stack(inner)
-            dq_in = self.solver.solve(H, f, lo, hi, Ai, loi, hii)
-            solves += 1
+            # a point inside the ball that meets every linear constraint: last cycle's
+            # command if it still does, else the QP over the inner polytope
+            dq_in = dq_prev
+            if not self._feasible(dq_prev, lo, hi, A, rlo, rhi, caps):
+                inner = [lim.rows(model, q, dq_prev, dt, inner=lim.is_cap) for lim in self._rows
+                         if lim in caps or not lim.is_cap]
+                Ai, loi, hii = self._stack(inner)
+                dq_in = self.solver.solve(H, f, lo, hi, Ai, loi, hii)
+                solves += 1
             for c in caps:
                 if c.exceeds(dq):
                     dq = c.blend(dq_in, dq)
@@ -168,6 +172,16 @@ class Controller:
         self.info = SolveInfo(status, time.perf_counter() - t0,
                               0 if A is None else A.shape[0], solves)
         return dq
+
+    @staticmethod
+    def _feasible(x, lo, hi, A, rlo, rhi, caps, tol=1e-12) -> bool:
+        if np.any(x < lo - tol) or np.any(x > hi + tol):
+            return False
+        if A is not None:
+            Ax = A @ x
+            if np.any(Ax > rhi + tol) or np.any(Ax < rlo - tol):
+                return False
+        return not any(c.exceeds(x) for c in caps)
 
     @staticmethod
     def _stack(rows):

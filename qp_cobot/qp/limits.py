@@ -73,14 +73,17 @@ class JointAccelerationLimit(Limit):
 
 
 class JointPositionLimit(Limit):
-    """q_min ≤ q + q̇·dt ≤ q_max, and a braking bound so the robot can always stop in range.
+    """q_min ≤ q + q̇·dt ≤ q_max, and the robot can always brake before a limit.
 
-    Inside the range, with distance d = q_max − q ≥ 0 to the upper limit:
-        q̇ ≤ min(d/dt, −a·dt/2 + sqrt((a·dt/2)² + 2·a·d))
-    the second term is the largest speed from which decelerating at a (one step of a·dt
-    per cycle) stops before the limit; the set it defines is invariant under those
-    decelerations, so the QP stays feasible cycle after cycle. Outside the range the joint
-    must move back inwards at up to ``recovery_speed`` [rad/s] (mirror for q_min).
+    With d = q_max − q ≥ 0 the distance to the upper limit and u = a·dt the largest speed
+    change per cycle, braking from q̇ at u per cycle covers
+        D(q̇) = dt (K+1)(q̇ − K u/2),   K = ⌊q̇/u⌋,
+    so the bound is the largest q̇ with D(q̇) ≤ d:
+        K = ⌊(√(1 + 8d/(u·dt)) − 1)/2⌋,   q̇ ≤ d/((K+1)·dt) + K u/2.
+    For K = 0 this is the plain one-cycle bound d/dt. The set is invariant under braking
+    (from q̇ at the bound, q̇ − u is at the next cycle's bound), so the QP stays feasible
+    cycle after cycle. Outside the range the joint must move back inwards at up to
+    ``recovery_speed`` [rad/s] (or brake towards it at u per cycle). Mirror for q_min.
     """
 
     name = "joint_position"
@@ -93,41 +96,51 @@ class JointPositionLimit(Limit):
         self.q_max = np.asarray(q_max, dtype=float)
         self.a_max = None if a_max is None else np.asarray(a_max, dtype=float)
         self.recovery_speed = recovery_speed
+        n = len(self.q_max)
+        self._idx2 = np.r_[np.arange(n), np.arange(n)]
+        self._sign2 = np.r_[-np.ones(n), np.ones(n)]
+        self._lim2 = np.r_[self.q_max, -self.q_min]
         self._dt = None
+        self._free = (np.full(n, -INF), np.full(n, INF))
 
     def _constants(self, dt):
         if self._dt != dt:
             self._dt = dt
             a = self.a_max if self.a_max is not None else np.full_like(self.q_max, 1e12)
-            self._h = 0.5 * a * dt                 # [rad/s]
-            self._h2 = self._h * self._h
-            self._two_a = 2.0 * a
-            self._d_near = a * dt * dt             # [rad] below this d/dt is the tighter bound
+            u = a * dt
+            self._u2 = np.r_[u, u]                       # [rad/s] per-cycle speed change
+            self._c8 = 8.0 / (self._u2 * dt)             # [1/rad]
+            self._d_far = np.full(len(self._u2), np.inf)   # see set_far_speed
+
+    def set_far_speed(self, v_max: np.ndarray) -> None:
+        """Declare the velocity limit, so joints farther than its braking distance skip
+        the bound computation (the velocity limit dominates there)."""
+        v2 = np.r_[v_max, v_max]
+        self._constants(self._dt or 1.0)
+        K = np.floor(v2 / self._u2)
+        self._d_far = self._dt * (K + 1) * (v2 - 0.5 * K * self._u2)
+        self._v_far = v2
 
     def bounds(self, model, q, dq_prev, dt):
-        self._constants(dt)
-        d_up = self.q_max - q          # [rad] ≥ 0 inside
-        d_lo = q - self.q_min          # [rad] ≥ 0 inside
-        near = min(d_up.min(), d_lo.min()) < self._d_near.max()
-        if near:
-            d_up_c = np.maximum(d_up, 0.0)
-            d_lo_c = np.maximum(d_lo, 0.0)
-        else:
-            d_up_c, d_lo_c = d_up, d_lo
-        h = self._h
-        ub = np.sqrt(self._h2 + self._two_a * d_up_c) - h
-        lb = h - np.sqrt(self._h2 + self._two_a * d_lo_c)
-        if not near:
-            return lb, ub
-        ub = np.minimum(ub, d_up / dt)
-        lb = np.maximum(lb, -d_lo / dt)
-        # outside: move back inwards, at most recovery_speed
-        out_up = d_up < 0
-        out_lo = d_lo < 0
-        if out_up.any() or out_lo.any():
+        if self._dt != dt:
+            self._constants(dt)
+            if hasattr(self, "_v_far"):
+                self.set_far_speed(self._v_far[: len(self.q_max)])
+        d2 = self._lim2 + self._sign2 * q[self._idx2]       # [rad] [d_up; d_lo], ≥ 0 inside
+        if (d2 - self._d_far).min() > 0.0:
+            return self._free
+        K = np.floor(0.5 * (np.sqrt(1.0 + self._c8 * np.maximum(d2, 0.0)) - 1.0))
+        b = d2 / ((K + 1.0) * dt) + 0.5 * K * self._u2
+        n = len(self.q_max)
+        ub = b[:n]
+        lb = -b[n:]
+        if d2.min() < 0.0:
+            d_up, d_lo = d2[:n], d2[n:]
+            out_up = d_up < 0
+            out_lo = d_lo < 0
+            # outside: move back inwards, at most recovery_speed, free to move inwards
             ub = np.where(out_up, -np.minimum(self.recovery_speed, -d_up / dt), ub)
             lb = np.where(out_lo, np.minimum(self.recovery_speed, -d_lo / dt), lb)
-            # a joint outside one side is free to move inwards
             lb = np.where(out_up, -INF, lb)
             ub = np.where(out_lo, INF, ub)
         return lb, ub
@@ -232,15 +245,17 @@ class TcpSpeedLimit(Limit):
 class HalfSpaceWall(Limit):
     """Virtual wall nᵀ p ≤ d on a frame's origin (n unit normal pointing out, world).
 
-    Row: nᵀ J_v q̇ ≤ gain·(d − nᵀ p)/dt, i.e. the wall is approached at most a fraction
-    ``gain`` of the remaining distance per cycle; from outside the frame is pushed back
-    at no more than ``recovery_speed`` [m/s].
+    Row: nᵀ J_v q̇ ≤ min(gain·δ/dt, √(2·decel·δ)) with δ = d − nᵀp [m] the distance
+    left: the wall is approached at most a fraction ``gain`` of δ per cycle, and slowly
+    enough to brake at ``decel`` [m/s²] (within what the joints' acceleration limits
+    give) instead of hitting the wall; from outside the frame is pushed back at no more
+    than ``recovery_speed`` [m/s].
     """
 
     name = "wall"
 
     def __init__(self, normal, offset: float, frame: str = "tcp", gain: float = 0.5,
-                 recovery_speed: float = 0.02, name: str | None = None):
+                 recovery_speed: float = 0.02, decel: float = 1.0, name: str | None = None):
         super().__init__()
         n = np.asarray(normal, dtype=float)
         if np.linalg.norm(n) < 1e-9:
@@ -250,6 +265,7 @@ class HalfSpaceWall(Limit):
         self.frame = frame
         self.gain = gain
         self.recovery_speed = recovery_speed
+        self.decel = decel
         self.name = name or "wall"
         self._fid = None
         self.distance = np.inf
@@ -260,7 +276,11 @@ class HalfSpaceWall(Limit):
         Jv = model.jacobian_world_aligned(self._fid)[:3]
         p = model.data.oMf[self._fid].translation
         self.distance = self.offset - self.normal @ p        # [m] ≥ 0 inside
-        hi = max(self.gain * self.distance / dt, -self.recovery_speed)
+        delta = self.distance
+        if delta > 0:
+            hi = min(self.gain * delta / dt, (2.0 * self.decel * delta) ** 0.5)
+        else:
+            hi = max(self.gain * delta / dt, -self.recovery_speed)
         return (self.normal @ Jv)[None, :], np.array([-INF]), np.array([hi])
 
     def __repr__(self) -> str:

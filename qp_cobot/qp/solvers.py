@@ -43,7 +43,8 @@ class DaqpSolver(QPSolver):
     def __init__(self, **settings):
         import daqp
         self._daqp = daqp
-        self.settings = settings
+        # tight primal tolerance: an inactive bound may otherwise be overshot by 1e-6
+        self.settings = {"primal_tol": 1e-12, **settings}
         self.iterations = 0
 
     def solve(self, H, f, lb, ub, A, lo, hi):

@@ -94,8 +94,15 @@ class FrameTask(Task):
         self.frame = frame
         self.rows = _axis_mask(axes)
         self.n_rows = len(self.rows)
-        self.expressed_in = expressed_in
-        self._R_world_task = None if isinstance(expressed_in, str) else np.asarray(expressed_in)
+        if isinstance(expressed_in, str):
+            if expressed_in not in ("world", "local"):
+                raise ValueError(f"expressed_in must be 'world', 'local' or a 3×3 rotation, "
+                                 f"got {expressed_in!r}")
+            self.expressed_in = expressed_in
+            self._R_world_task = None
+        else:
+            self.expressed_in = "task"
+            self._R_world_task = np.asarray(expressed_in, dtype=float)
         self.position_gain = position_gain          # [1/s]
         self.orientation_gain = orientation_gain    # [1/s]
         self.twist_ff = np.zeros(6)                 # feed-forward, in `expressed_in` coords

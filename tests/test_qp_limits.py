@@ -1,0 +1,266 @@
+"""The QP never breaks a hard limit (property test over ≥ 10 000 states per robot)."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from qp_cobot.config import available_robots, load_robot_config
+from qp_cobot.qp import (Controller, DampingTask, FrameTask, HalfSpaceWall, InfeasibleQP,
+                         JointPositionLimit, PostureTask, QPError, decelerate, standard_limits)
+from qp_cobot.robot_model import RobotModel
+
+TOL = 1e-9
+V_CAP = 0.25          # [m/s] TCP speed cap (hand guiding)
+N_EXAMPLES = 10_000
+
+
+class _Rig:
+    def __init__(self, name):
+        self.cfg = load_robot_config(name)
+        self.model = RobotModel(self.cfg)
+        self.frame = FrameTask("tcp", weight=1.0, expressed_in="world")
+        self.posture = PostureTask(self.cfg.home, weight=1e-2)
+        self.ctl = Controller(self.model, [self.frame, self.posture, DampingTask(1e-3)],
+                              standard_limits(self.cfg, tcp_speed=V_CAP))
+        self.cap = self.ctl.limits[-1]
+        self.pos_limit = self.ctl.limits[0]
+        self.fallbacks = 0
+        self.outside = 0
+
+
+_RIGS = {}
+
+
+def _rig(name):
+    if name not in _RIGS:
+        _RIGS[name] = _Rig(name)
+    return _RIGS[name]
+
+
+def _state(rig, rng):
+    """A random state: q (10 % of the joints outside their range), a previous command
+    that respects velocity, braking-distance and TCP-cap limits, a random reference."""
+    cfg = rig.cfg
+    dt = cfg.period
+    lo = np.maximum(cfg.q_min, -np.pi)
+    hi = np.minimum(cfg.q_max, np.pi)
+    q = rng.uniform(lo, hi)
+    outside = rng.random(cfg.nq) < 0.1
+    q = np.where(outside & (rng.random(cfg.nq) < 0.5), cfg.q_max + rng.uniform(0, 0.05, cfg.nq), q)
+    q = np.where(outside & (q <= cfg.q_max), np.where(rng.random(cfg.nq) < 0.5,
+                                                     cfg.q_min - rng.uniform(0, 0.05, cfg.nq), q), q)
+    near = rng.random(cfg.nq) < 0.2          # some joints right at a limit
+    q = np.where(near & ~outside, np.where(rng.random(cfg.nq) < 0.5,
+                                           cfg.q_max - rng.uniform(0, 1e-3, cfg.nq),
+                                           cfg.q_min + rng.uniform(0, 1e-3, cfg.nq)), q)
+    dq_prev = rng.uniform(-cfg.v_max, cfg.v_max) * rng.uniform(0, 1)
+    rig.model.update(q)
+    lb, ub = rig.pos_limit.bounds(rig.model, q, dq_prev, dt)
+    inside = (q >= cfg.q_min) & (q <= cfg.q_max)
+    dq_prev = np.where(inside, np.clip(dq_prev, lb, ub), dq_prev)
+    Jv = rig.model.jacobian("tcp")[:3]
+    s = np.linalg.norm(Jv @ dq_prev)
+    cap = V_CAP * (0.999 if inside.all() else 0.5)
+    if s > cap:
+        dq_prev *= cap / s
+    twist = rng.normal(size=6) * rng.choice([0.01, 0.3, 10.0])
+    return q, dq_prev, twist
+
+
+def _check(rig, q, dq_prev, dq):
+    cfg = rig.cfg
+    dt = cfg.period
+    assert np.all(np.isfinite(dq))
+    assert np.all(np.abs(dq) <= cfg.v_max + TOL), "velocity limit"
+    assert np.all(np.abs(dq - dq_prev) <= cfg.a_max * dt + TOL), "acceleration limit"
+    speed = np.linalg.norm(rig.model.jacobian("tcp")[:3] @ dq)
+    assert speed <= V_CAP + TOL, f"TCP speed {speed}"
+    q_next = q + dq * dt
+    for j in range(cfg.nq):
+        if cfg.q_min[j] <= q[j] <= cfg.q_max[j]:
+            assert cfg.q_min[j] - TOL <= q_next[j] <= cfg.q_max[j] + TOL, f"position j{j}"
+        elif q[j] > cfg.q_max[j]:
+            # outside: never further out than braking at full deceleration allows
+            assert dq[j] <= max(0.0, dq_prev[j] - cfg.a_max[j] * dt) + TOL, f"recover j{j}"
+        else:
+            assert dq[j] >= min(0.0, dq_prev[j] + cfg.a_max[j] * dt) - TOL, f"recover j{j}"
+
+
+@pytest.mark.parametrize("name", available_robots())
+def test_qp_respects_every_limit(name):
+    rig = _rig(name)
+
+    @settings(max_examples=N_EXAMPLES, derandomize=True, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))
+    @given(st.integers(0, 2**63 - 1))
+    def prop(seed):
+        rng = np.random.default_rng(seed)
+        q, dq_prev, twist = _state(rig, rng)
+        rig.model.update(q)
+        rig.frame.set_velocity(twist)
+        rig.posture.q_target = rng.uniform(rig.cfg.q_min, rig.cfg.q_max)
+        inside = np.all((q >= rig.cfg.q_min) & (q <= rig.cfg.q_max))
+        try:
+            dq = rig.ctl.solve(dq_prev, rig.cfg.period)
+        except QPError:
+            # the runtime's fallback; only allowed for states outside the limits
+            assert not inside, "QP failed for a state inside the limits"
+            rig.fallbacks += 1
+            dq = decelerate(dq_prev, rig.cfg.a_max, rig.cfg.period)
+        rig.outside += int(not inside)
+        _check(rig, q, dq_prev, dq)
+
+    prop()
+    assert rig.outside > 0.2 * N_EXAMPLES     # the test did exercise out-of-range states
+    assert rig.fallbacks <= 0.01 * N_EXAMPLES
+
+
+def test_joint_outside_range_recovers_inwards():
+    """Start 0.05 rad beyond q_max: the joint comes back inside, no QP failure."""
+    rig = _rig("ur5")
+    cfg = rig.cfg
+    q = cfg.home.copy()
+    q[2] = cfg.q_max[2] + 0.05
+    dq = np.zeros(cfg.nq)
+    rig.frame.set_velocity(np.zeros(6))
+    rig.posture.q_target = q.copy()        # the posture even pulls outwards
+    for _ in range(400):
+        rig.model.update(q)
+        dq = rig.ctl.solve(dq, cfg.period)
+        q = q + dq * cfg.period
+    assert q[2] <= cfg.q_max[2] + 1e-9
+
+
+def test_braking_bound_keeps_joint_in_range():
+    """Driving a joint at full speed into its limit stops it inside, within a_max."""
+    cfg = load_robot_config("ur5")
+    model = RobotModel(cfg)
+    posture = PostureTask(cfg.home, weight=1.0, gain=0.0)
+    ctl = Controller(model, [posture, DampingTask(1e-3)], standard_limits(cfg))
+    q = cfg.home.copy()
+    q[2] = cfg.q_max[2] - 0.8
+    dq = np.zeros(cfg.nq)
+    for _ in range(600):
+        posture.set_target(q, dq_ff=np.r_[0, 0, cfg.v_max[2], 0, 0, 0])
+        model.update(q)
+        dq_new = ctl.solve(dq, cfg.period)
+        assert abs(dq_new[2] - dq[2]) <= cfg.a_max[2] * cfg.period + TOL
+        dq = dq_new
+        q = q + dq * cfg.period
+        assert q[2] <= cfg.q_max[2] + TOL
+    assert q[2] > cfg.q_max[2] - 1e-3    # it did get there
+
+
+def test_tcp_speed_cap_is_tight_and_exact():
+    """A huge reference along x is capped at exactly v_max, in the asked direction."""
+    rig = _rig("ur5")
+    cfg = rig.cfg
+    q = cfg.home.copy()
+    dq = np.zeros(cfg.nq)
+    rig.frame.set_velocity(np.r_[5.0, 0, 0, 0, 0, 0])
+    rig.posture.q_target = cfg.home
+    for _ in range(80):       # 0.64 s: up to speed, 0.1 m travelled, far from the reach
+        rig.model.update(q)
+        dq = rig.ctl.solve(dq, cfg.period)
+        q = q + dq * cfg.period
+    v = rig.model.jacobian("tcp")[:3] @ dq
+    assert np.linalg.norm(v) <= V_CAP + TOL
+    assert np.linalg.norm(v) > 0.99 * V_CAP
+    assert v[0] / np.linalg.norm(v) > 0.999
+
+
+def test_wall_stops_tcp():
+    """A half-space wall 2 cm ahead: the TCP stops at it, never beyond."""
+    cfg = load_robot_config("ur5")
+    model = RobotModel(cfg)
+    model.update(cfg.home)
+    x0 = model.p_world("tcp")[0]
+    frame = FrameTask("tcp")
+    wall = HalfSpaceWall([1, 0, 0], x0 + 0.02)
+    ctl = Controller(model, [frame, DampingTask(1e-3)], standard_limits(cfg) + [wall])
+    frame.set_velocity(np.r_[0.2, 0, 0, 0, 0, 0])
+    q, dq = cfg.home.copy(), np.zeros(cfg.nq)
+    for _ in range(300):
+        model.update(q)
+        dq = ctl.solve(dq, cfg.period)
+        q = q + dq * cfg.period
+        model.update(q)
+        assert model.p_world("tcp")[0] <= x0 + 0.02 + 1e-6
+    assert model.p_world("tcp")[0] > x0 + 0.019
+    assert "wall" in ctl.report()
+
+
+def test_infeasible_qp_raises_typed_error():
+    """Two walls that exclude each other → InfeasibleQP (not NaN, not a silent result)."""
+    cfg = load_robot_config("ur5")
+    model = RobotModel(cfg)
+    model.update(cfg.home)
+    x0 = model.p_world("tcp")[0]
+    walls = [HalfSpaceWall([1, 0, 0], x0 - 0.5, recovery_speed=10.0),
+             HalfSpaceWall([-1, 0, 0], -x0 - 0.5, recovery_speed=10.0)]
+    ctl = Controller(model, [FrameTask("tcp"), DampingTask(1e-3)], walls)
+    with pytest.raises(InfeasibleQP):
+        ctl.solve(np.zeros(cfg.nq), cfg.period)
+
+
+def test_nan_reference_raises_qp_error():
+    cfg = load_robot_config("ur5")
+    model = RobotModel(cfg)
+    model.update(cfg.home)
+    frame = FrameTask("tcp")
+    ctl = Controller(model, [frame, DampingTask(1e-3)], standard_limits(cfg))
+    frame.set_velocity(np.r_[np.nan, 0, 0, 0, 0, 0])
+    with pytest.raises(QPError):
+        ctl.solve(np.zeros(cfg.nq), cfg.period)
+
+
+def test_decelerate_within_acceleration_limit():
+    a = np.array([1.0, 2.0, 3.0])
+    dq = np.array([0.5, -0.3, 0.1])
+    dt = 0.01
+    for _ in range(200):
+        new = decelerate(dq, a, dt)
+        assert np.all(np.abs(new - dq) <= a * dt + 1e-15)
+        assert np.all(np.abs(new) <= np.abs(dq))
+        dq = new
+    assert not dq.any()
+
+
+@pytest.mark.parametrize("solver", ["proxqp", "qpsolvers:daqp"])
+def test_solvers_agree_with_daqp(solver):
+    cfg = load_robot_config("ur5")
+    model = RobotModel(cfg)
+    rng = np.random.default_rng(5)
+    frame = FrameTask("tcp")
+    tasks = [frame, PostureTask(cfg.home), DampingTask(1e-3)]
+    ref = Controller(model, tasks, standard_limits(cfg, tcp_speed=V_CAP))
+    other = Controller(model, tasks, standard_limits(cfg, tcp_speed=V_CAP), solver=solver)
+    for _ in range(50):
+        q = cfg.home + rng.normal(scale=0.3, size=cfg.nq)
+        dq_prev = rng.normal(scale=0.05, size=cfg.nq)
+        model.update(q)
+        frame.set_velocity(rng.normal(size=6) * 0.2)
+        a = ref.solve(dq_prev, cfg.period)
+        b = other.solve(dq_prev, cfg.period)
+        assert np.allclose(a, b, atol=1e-6)
+
+
+def test_report_lists_tasks_and_limits():
+    rig = _rig("ur5")
+    rig.model.update(rig.cfg.home)
+    rig.frame.set_velocity(np.r_[0.05, 0, 0, 0, 0, 0])
+    rig.ctl.solve(np.zeros(rig.cfg.nq), rig.cfg.period)
+    text = rig.ctl.report()
+    for word in ("frame[tcp]", "posture", "damping", "joint_position", "joint_velocity",
+                 "joint_acceleration", "tcp_speed", "residual"):
+        assert word in text
+    assert "FrameTask" in repr(rig.frame) and "tcp" in repr(rig.cap)
+
+
+def test_position_limit_validation():
+    with pytest.raises(ValueError):
+        FrameTask("tcp", expressed_in="base")
+    lim = JointPositionLimit([-1.0], [1.0], a_max=[2.0])
+    lb, ub = lim.bounds(None, np.array([0.999]), np.zeros(1), 0.01)
+    assert ub[0] <= 0.1 + 1e-12 and lb[0] < 0
