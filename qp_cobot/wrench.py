@@ -31,6 +31,13 @@ class SensorFault(RuntimeError):
     """The F/T reading cannot be trusted (NaN, frozen, spike, dropout)."""
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b for 3-vectors (np.cross costs ~20 µs per call; this ~1 µs)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
 def deadband(x: np.ndarray, threshold: np.ndarray) -> np.ndarray:
     """Per-axis deadband: 0 inside ±threshold, shifted towards 0 outside (continuous)."""
     return np.sign(x) * np.maximum(np.abs(x) - threshold, 0.0)
@@ -68,7 +75,7 @@ class WrenchPipeline:
     def gravity_wrench_sensor(self, R_world_sensor: np.ndarray) -> np.ndarray:
         """The tool's weight and moment as the sensor sees them at rest (sensor frame)."""
         mg_sensor = R_world_sensor.T @ self._mg_world
-        return np.concatenate((mg_sensor, np.cross(self.tool.com_in_sensor, mg_sensor)))
+        return np.concatenate((mg_sensor, cross(self.tool.com_in_sensor, mg_sensor)))
 
     def process(self, sample: WrenchSample, R_world_sensor: np.ndarray, dt: float) -> WrenchState:
         f_s = sample.force
@@ -79,7 +86,7 @@ class WrenchPipeline:
         f_w = R_world_sensor @ (f_s - self.tool.force_offset) - self._mg_world
         r_world = R_world_sensor @ self.tool.com_in_sensor
         tau_w = (R_world_sensor @ (tau_s - self.tool.torque_offset)
-                 - np.cross(r_world, self._mg_world))
+                 - cross(r_world, self._mg_world))
         if not self._started:
             st.f_world_low = f_w.copy()
             st.tau_world_low = tau_w.copy()

@@ -6,8 +6,18 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from qp_cobot.config import available_robots, load_robot_config
-from qp_cobot.qp import (Controller, DampingTask, FrameTask, HalfSpaceWall, InfeasibleQP,
-                         JointPositionLimit, PostureTask, QPError, decelerate, standard_limits)
+from qp_cobot.qp import (
+    Controller,
+    DampingTask,
+    FrameTask,
+    HalfSpaceWall,
+    InfeasibleQP,
+    JointPositionLimit,
+    PostureTask,
+    QPError,
+    decelerate,
+    standard_limits,
+)
 from qp_cobot.robot_model import RobotModel
 
 TOL = 1e-9
@@ -57,6 +67,8 @@ def _state(rig, rng):
     dq_prev = rng.uniform(-cfg.v_max, cfg.v_max) * rng.uniform(0, 1)
     rig.model.update(q)
     lb, ub = rig.pos_limit.bounds(rig.model, q, dq_prev, dt)
+    if lb is None:
+        lb, ub = -cfg.v_max, cfg.v_max
     inside = (q >= cfg.q_min) & (q <= cfg.q_max)
     dq_prev = np.where(inside, np.clip(dq_prev, lb, ub), dq_prev)
     Jv = rig.model.jacobian("tcp")[:3]

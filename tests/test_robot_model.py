@@ -46,7 +46,7 @@ def test_frame_task_jacobian_in_task_frame(robot):
     model.update(q)
     R_wt = pin.exp3(rng.normal(size=3))
     task = FrameTask("tcp", axes="x z ry", expressed_in=R_wt)
-    J, v = task.compute(model, np.zeros(cfg.nq), cfg.period)
+    J, _v = task.compute(model, np.zeros(cfg.nq), cfg.period)
     J_fd, _ = _fd_twist_world(model, q, "tcp")
     J_task = np.vstack((R_wt.T @ J_fd[:3], R_wt.T @ J_fd[3:]))
     assert J.shape == (3, cfg.nq)

@@ -1,15 +1,36 @@
 """The per-cycle QP: tasks (costs), limits (hard constraints), solvers, controller."""
 
 from .controller import Controller, SolveInfo, decelerate
-from .limits import (HalfSpaceWall, JointAccelerationLimit, JointPositionLimit,
-                     JointVelocityLimit, Limit, TcpSpeedLimit)
+from .limits import (
+    HalfSpaceWall,
+    JointAccelerationLimit,
+    JointPositionLimit,
+    JointVelocityLimit,
+    Limit,
+    TcpSpeedLimit,
+)
 from .solvers import InfeasibleQP, QPError, SolverFailed, make_solver
-from .tasks import DampingTask, FrameTask, PostureTask, Task
+from .tasks import DampingTask, FrameTask, PostureTask, SE3Task, Task
 
 __all__ = [
-    "Controller", "SolveInfo", "decelerate", "HalfSpaceWall", "JointAccelerationLimit",
-    "JointPositionLimit", "JointVelocityLimit", "Limit", "TcpSpeedLimit", "InfeasibleQP",
-    "QPError", "SolverFailed", "make_solver", "DampingTask", "FrameTask", "PostureTask", "Task",
+    "Controller",
+    "DampingTask",
+    "FrameTask",
+    "HalfSpaceWall",
+    "InfeasibleQP",
+    "JointAccelerationLimit",
+    "JointPositionLimit",
+    "JointVelocityLimit",
+    "Limit",
+    "PostureTask",
+    "QPError",
+    "SE3Task",
+    "SolveInfo",
+    "SolverFailed",
+    "Task",
+    "TcpSpeedLimit",
+    "decelerate",
+    "make_solver",
 ]
 
 

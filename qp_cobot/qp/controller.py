@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..robot_model import RobotModel
-from .limits import INF, Limit, TcpSpeedLimit  # noqa: F401
+from .limits import INF, Limit, TcpSpeedLimit
 from .solvers import QPError, QPSolver, make_solver
 from .tasks import Task
 
@@ -43,9 +43,6 @@ class Controller:
         self.info = SolveInfo()
         self._box = sorted((lim for lim in self.limits if lim.box), key=lambda x: x.priority)
         self._rows = [lim for lim in self.limits if not lim.box]
-        self._H = np.zeros((self.n, self.n))
-        self._f = np.zeros(self.n)
-        self._diag = np.arange(self.n)
         self.lb = np.zeros(self.n)
         self.ub = np.zeros(self.n)
         self._box_bounds: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -53,7 +50,6 @@ class Controller:
         self._rows_now: list = []
         self._rows_used: list = []
         self._jac: list = [None] * len(self.tasks)
-        self._Hdiag = np.einsum("ii->i", self._H)     # writable view of H's diagonal
         self._free_lo = np.full(self.n, -INF)
         self._free_hi = np.full(self.n, INF)
         self.dq = np.zeros(self.n)
@@ -96,11 +92,9 @@ class Controller:
         t0 = time.perf_counter()
         model = self.model
         q = model.q
-        H = self._H
-        f = self._f
-        H.fill(0.0)
-        f.fill(0.0)
-        Hdiag = self._Hdiag
+        H = None
+        f = None
+        diag = 0.0                                # Σ w² of the J = I tasks
         jac = self._jac
         for i, task in enumerate(self.tasks):
             J, v = task.compute(model, dq_prev, dt)
@@ -108,14 +102,21 @@ class Controller:
             w = task.weight
             if task.diagonal:
                 w2 = w * w
-                Hdiag += w2
-                f -= w2 * v
+                diag = diag + w2
                 jac[i] = None
+                if task.zero_reference:
+                    continue
+                g = w2 * v
             else:
                 Jw2 = J.T * (w * w)              # n×m
-                H += Jw2 @ J
-                f -= Jw2 @ v
+                H = Jw2 @ J if H is None else H + Jw2 @ J
+                g = Jw2 @ v
                 jac[i] = J
+            f = g if f is None else f + g
+        if H is None:
+            H = np.zeros((self.n, self.n))
+        H.flat[:: self.n + 1] += diag
+        f = -f if f is not None else np.zeros(self.n)
 
         # box: intersect in priority order, clipping lower-priority bounds into the box
         lo = hi = None
@@ -123,6 +124,8 @@ class Controller:
         for lim in self._box:
             lb_i, ub_i = lim.bounds(model, q, dq_prev, dt)
             bb[lim.name] = (lb_i, ub_i)
+            if lb_i is None:                     # the limit does not bind this cycle
+                continue
             if lo is None:
                 lo, hi = lb_i, ub_i
             else:
@@ -143,10 +146,9 @@ class Controller:
                 caps.append(lim)
             rows.append(lim.rows(model, q, dq_prev, dt))
         A, rlo, rhi = self._stack(rows)
-        if not np.isfinite(f @ f + H.sum()):
+        if not np.isfinite(f @ f):
             raise QPError("non-finite task data (NaN in a reference or the joint state?)")
-        H *= 2.0
-        f *= 2.0
+        # (the factor 2 of the least-squares cost does not change the minimiser)
         dq = self.solver.solve(H, f, lo, hi, A, rlo, rhi)
         solves = 1
         status = "ok"
@@ -169,8 +171,11 @@ class Controller:
         self.dq = dq
         self._rows_used = list(rows)
         self._details_fresh = False
-        self.info = SolveInfo(status, time.perf_counter() - t0,
-                              0 if A is None else A.shape[0], solves)
+        info = self.info
+        info.status = status
+        info.n_rows = 0 if A is None else A.shape[0]
+        info.solves = solves
+        info.solve_time_s = time.perf_counter() - t0
         return dq
 
     @staticmethod
@@ -203,6 +208,9 @@ class Controller:
                 task.residual = (dq if J is None else J @ dq) - task.reference
         for lim in self._box:
             lb_i, ub_i = self._box_bounds[lim.name]
+            if lb_i is None:
+                lim.active, lim.activity = False, ""
+                continue
             at_lo = np.abs(dq - lb_i) < tol
             at_hi = np.abs(dq - ub_i) < tol
             lim.active = bool(at_lo.any() or at_hi.any())
@@ -229,9 +237,9 @@ class Controller:
     def report(self) -> str:
         """Each task's weight, reference and residual; each limit's activity."""
         self.update_details()
-        lines = [f"QP [{self.solver.name}] status={self.info.status} "
+        lines = [(f"QP [{self.solver.name}] status={self.info.status} "
                  f"t={self.info.solve_time_s * 1e6:.1f} us rows={self.info.n_rows} "
-                 f"solves={self.info.solves}"]
+                 f"solves={self.info.solves}")]
         lines.append(f"  {'task':<22}{'weight':>10}  {'|reference|':>12}  {'|residual|':>12}")
         for t in self.tasks:
             w = t.weight if np.ndim(t.weight) == 0 else float(np.max(t.weight))

@@ -21,6 +21,10 @@ INF = 1e30   # DAQP treats |b| ≥ 1e30 as unbounded
 
 
 class Limit:
+    """Base class. Box limits implement ``bounds(model, q, dq_prev, dt) -> (lb, ub)``
+    (``(None, None)`` when they cannot bind this cycle); row limits implement
+    ``rows(model, q, dq_prev, dt) -> (A, lo, hi)``."""
+
     name = "limit"
     priority = 10       # box limits only: lower number wins a conflict
     box = False
@@ -101,7 +105,7 @@ class JointPositionLimit(Limit):
         self._sign2 = np.r_[-np.ones(n), np.ones(n)]
         self._lim2 = np.r_[self.q_max, -self.q_min]
         self._dt = None
-        self._free = (np.full(n, -INF), np.full(n, INF))
+        self._free = (None, None)
 
     def _constants(self, dt):
         if self._dt != dt:

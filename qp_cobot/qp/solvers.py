@@ -45,6 +45,7 @@ class DaqpSolver(QPSolver):
         self._daqp = daqp
         # tight primal tolerance: an inactive bound may otherwise be overshot by 1e-6
         self.settings = {"primal_tol": 1e-12, **settings}
+        self._sense: dict[int, np.ndarray] = {}
         self.iterations = 0
 
     def solve(self, H, f, lb, ub, A, lo, hi):
@@ -54,7 +55,9 @@ class DaqpSolver(QPSolver):
         else:
             bu = np.concatenate((ub, hi))
             bl = np.concatenate((lb, lo))
-        sense = np.zeros(len(bu), dtype=np.int32)
+        sense = self._sense.get(len(bu))
+        if sense is None:
+            sense = self._sense[len(bu)] = np.zeros(len(bu), dtype=np.int32)
         x, _, exitflag, info = self._daqp.solve(H, f, A, bu, bl, sense, **self.settings)
         self.iterations = info.get("iterations", 0) if isinstance(info, dict) else 0
         if exitflag == -1:

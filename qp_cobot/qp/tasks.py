@@ -50,6 +50,7 @@ class Task:
 
     name: str = "task"
     diagonal: bool = False   # J is the identity (posture/damping): assembled on the diagonal
+    zero_reference: bool = False   # v ≡ 0 (damping): no linear term
 
     def __init__(self, weight):
         self.weight = weight
@@ -173,6 +174,74 @@ class FrameTask(Task):
                 f"weight={self.weight}, kp={self.position_gain}, kr={self.orientation_gain})")
 
 
+class SE3Task(Task):
+    """Pose task with the SE(3)-log error and Jacobian of mink / pink (peer-compatible).
+
+    With T = T_world_frame (the frame's pose at q) and T* = T_world_target (both 4×4, world):
+
+        e(q) = log6(T*⁻¹ T)           ∈ R⁶ [m; rad], a twist [v; ω] in the LOCAL (moving)
+                                        frame; e = 0 at the target
+        J(q) = Jlog6(T*⁻¹ T) · J_local  (6×n, de/dq exactly: J_local maps q̇ to the frame's
+                                        body twist [v; ω] in the frame itself)
+        v    = −gain · e / dt           [m/s; rad/s]  (gain ∈ [0, 1] is the fraction of the
+                                        error removed this cycle; 1 = dead-beat)
+
+    so the task row J q̇ = v is e(q + q̇·dt) ≈ (1 − gain)·e(q) to first order. Weights:
+    ``[position_cost]*3 + [orientation_cost]*3`` (scalar or 3-vector each) on the rows.
+
+    Equivalence with mink (``mink.FrameTask(cost, gain)`` + ``solve_ik(dt, damping=λ)``,
+    Δq = q̇·dt; mink's e_mink = log6(T⁻¹T*) = −e and J_mink = −J): mink minimises
+    ½‖cost ⊙ (J Δq + gain·e)‖² + ½λ‖Δq‖² = ½dt² (‖cost ⊙ (J q̇ − v)‖² + λ‖q̇‖²),
+    i.e. this task with the same costs as weights and ``DampingTask(weight=√λ)``.
+    The frame origin and axes are pinocchio's (for ``tcp``: the robot model's TCP frame).
+    """
+
+    name = "se3"
+
+    def __init__(self, frame: str = "tcp", position_cost=1.0, orientation_cost=1.0,
+                 gain: float = 1.0, name: str | None = None):
+        self.name = name or f"se3[{frame}]"
+        pc = np.broadcast_to(np.asarray(position_cost, dtype=float), (3,))
+        oc = np.broadcast_to(np.asarray(orientation_cost, dtype=float), (3,))
+        super().__init__(np.concatenate((pc, oc)))
+        self.frame = frame
+        self.gain = float(gain)
+        self.n_rows = 6
+        self.T_world_target: np.ndarray | None = None
+        self._M_target: pin.SE3 | None = None
+        self._M_target_inv: pin.SE3 | None = None
+        self._fid = None
+        self.error = np.zeros(6)      # last e = log6(T*⁻¹ T), local [m; rad]
+
+    def set_target(self, T_world_target: np.ndarray) -> None:
+        """Target pose T_world_target (4×4, world)."""
+        T = np.asarray(T_world_target, dtype=float)
+        self.T_world_target = T.copy()
+        self._M_target = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
+        self._M_target_inv = self._M_target.inverse()
+
+    def error_and_jacobian(self, model: RobotModel):
+        """(e, J) at the model's current q: e = log6(T*⁻¹ T), J = de/dq = Jlog6 · J_local."""
+        if self._M_target_inv is None:
+            raise RuntimeError(f"{self.name}: no target set")
+        if self._fid is None:
+            self._fid = model.frame_id(self.frame)
+        M_tb = self._M_target_inv * model.data.oMf[self._fid]
+        e = pin.log6(M_tb).vector
+        J = pin.Jlog6(M_tb) @ model.jacobian(self._fid, "local")
+        return e, J
+
+    def compute(self, model: RobotModel, dq_prev, dt):
+        e, J = self.error_and_jacobian(model)
+        self.error = e
+        return J, (-self.gain / dt) * e
+
+    def __repr__(self) -> str:
+        w = self.weight
+        return (f"SE3Task({self.frame!r}, position_cost={w[:3].tolist()}, "
+                f"orientation_cost={w[3:].tolist()}, gain={self.gain})")
+
+
 class PostureTask(Task):
     """Joint posture / joint trajectory: q̇ ≈ q̇_ff + K (q_target − q) [rad/s].
 
@@ -212,6 +281,7 @@ class DampingTask(Task):
 
     name = "damping"
     diagonal = True
+    zero_reference = True
 
     def __init__(self, weight=1e-3):
         super().__init__(weight)

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..qp import FrameTask, PostureTask
 from ..robot_model import RobotModel
-from ..runtime import CycleContext, Skill, SkillError, SkillStatus
+from ..runtime import Skill, SkillError, SkillStatus
 from ..trajectory import CartesianPTP, JointPTP, TrajectoryError
 
 

@@ -1,0 +1,191 @@
+"""Command line: ``qp-cobot {demo,track,robots,check-config}``.
+
+Every measuring command prints progress on stderr and, with ``--json``, one JSON object
+as the last stdout line (other tools parse it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, available_robots, load_robot_config
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def run_tracking(robot: str, radius: float = 0.05, speed: float = 0.1, turns: float = 1.0,
+                 solver: str = "daqp", log_path: str | None = None, seed: int | None = None):
+    """Circle tracking in the xy plane in simulation; returns (figures, RunResult)."""
+    from .runtime import Runtime
+    from .sim import SimBackend
+    from .skills.motion import CirclePath, TrackPath
+
+    cfg = load_robot_config(robot)
+    backend = SimBackend(cfg, seed=seed)
+    rt = Runtime(backend, solver=solver, log_path=log_path)
+    skill = TrackPath(lambda T0: CirclePath(T0, radius=radius, speed=speed, turns=turns))
+    res = rt.run(skill, max_time=60.0)
+    us = res.cycle_us
+    fig = {
+        "robot": cfg.name,
+        "command_interface": cfg.command_interface,
+        "period_s": cfg.period,
+        "solver": rt.controller.solver.name,
+        "status": res.status,
+        "cycles": res.cycles,
+        **res.metrics,
+        "limit_violations": res.limit_violations,
+        "nan_commands": res.nan_commands,
+        "cycle_us_median": float(np.median(us)) if len(us) else float("nan"),
+        "cycle_us_p99": float(np.percentile(us, 99)) if len(us) else float("nan"),
+        "sim_time_s": res.sim_time_s,
+        "wall_time_s": res.wall_time_s,
+        "realtime_factor": res.sim_time_s / max(res.wall_time_s, 1e-9),
+        "log": res.log_path,
+    }
+    return fig, res, skill
+
+
+def plot_tracking(skill, log_path: str | None, png: Path) -> None:
+    """TCP path against the reference circle and the error over time."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = skill.path
+    s = np.linspace(0.0, path.duration, 600)
+    ref = np.array([path.sample(t)[0][:3, 3] for t in s])
+    err = np.asarray(skill._m.err) * 1e3
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax1.plot(ref[:, 0] * 1e3, ref[:, 1] * 1e3, "k--", label="reference")
+    if log_path:
+        from .log import read_log
+        from .robot_model import RobotModel
+        data = read_log(log_path)
+        model = RobotModel(skill._cfg) if hasattr(skill, "_cfg") else None
+        if model is not None:
+            p = np.array([model.fk(q)[:3, 3] for q in data["q"]])
+            ax1.plot(p[:, 0] * 1e3, p[:, 1] * 1e3, label="TCP (measured q)")
+    ax1.set_xlabel("x [mm]")
+    ax1.set_ylabel("y [mm]")
+    ax1.axis("equal")
+    ax1.legend()
+    ax1.set_title("TCP path, world xy")
+    ax2.plot(np.arange(len(err)) * skill._dt, err)
+    ax2.set_xlabel("t [s]")
+    ax2.set_ylabel("|p_tcp − p_ref| [mm]")
+    ax2.set_title("tracking error")
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def cmd_track(args) -> int:
+    log = args.log
+    if log is None and not args.no_log:
+        Path("runs").mkdir(exist_ok=True)
+        log = f"runs/track_{args.robot}.mcap"
+    _progress(f"tracking a {args.radius * 1e3:.0f} mm circle at {args.speed * 1e3:.0f} mm/s "
+              f"on {args.robot} (simulation, solver {args.solver}) ...")
+    fig, res, _skill = run_tracking(args.robot, args.radius, args.speed, args.turns, args.solver,
+                                   log)
+    _progress(f"  {fig['cycles']} cycles, TCP error RMS {fig['tcp_err_rms_mm']:.3f} mm, "
+              f"max {fig['tcp_err_max_mm']:.3f} mm; controller cycle median "
+              f"{fig['cycle_us_median']:.1f} us, p99 {fig['cycle_us_p99']:.1f} us; "
+              f"{fig['realtime_factor']:.0f}x real time")
+    if res.status != "done":
+        _progress(f"  run ended: {res.status} ({res.reason})")
+    if args.json:
+        print(json.dumps(fig))
+    return 0 if res.status == "done" else 1
+
+
+def cmd_demo(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = args.robot
+    _progress(f"qp_cobot demo: circle tracking on the simulated {robot} (MuJoCo) ...")
+    log = str(out / f"demo_{robot}.mcap")
+    fig, res, skill = run_tracking(robot, log_path=log)
+    skill._cfg = load_robot_config(robot)
+    skill._dt = fig["period_s"]
+    png = out / f"demo_{robot}_tracking.png"
+    plot_tracking(skill, log, png)
+    _progress(f"  TCP error RMS {fig['tcp_err_rms_mm']:.3f} mm (max {fig['tcp_err_max_mm']:.3f}),"
+              f" {fig['limit_violations']} limit violations, controller cycle median "
+              f"{fig['cycle_us_median']:.1f} us")
+    _progress(f"  log (MCAP, opens in Foxglove): {log}")
+    _progress(f"  plot: {png}")
+    print(json.dumps(fig))
+    return 0 if res.status == "done" else 1
+
+
+def cmd_robots(args) -> int:
+    for name in available_robots():
+        cfg = load_robot_config(name)
+        print(f"{name:8s} {cfg.command_interface:8s} {cfg.period * 1e3:5.1f} ms  "
+              f"{cfg.nq} joints  {cfg.urdf}")
+    return 0
+
+
+def cmd_check_config(args) -> int:
+    cfg = load_robot_config(args.robot)
+    from .robot_model import RobotModel
+    model = RobotModel(cfg)
+    model.update(cfg.home)
+    print(f"{cfg.path}: ok ({model!r}); home TCP at {np.round(model.p_world('tcp'), 4)} m")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="qp-cobot", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    d = sub.add_parser("demo", help="run the demo on the embedded MuJoCo simulation")
+    d.add_argument("--robot", default="ur5")
+    d.add_argument("--out", default="runs", help="folder for the log and plots")
+    d.set_defaults(func=cmd_demo)
+
+    t = sub.add_parser("track", help="circle tracking in simulation (5 cm, 0.1 m/s)")
+    t.add_argument("--robot", default="ur5")
+    t.add_argument("--radius", type=float, default=0.05, help="[m]")
+    t.add_argument("--speed", type=float, default=0.1, help="[m/s]")
+    t.add_argument("--turns", type=float, default=1.0)
+    t.add_argument("--solver", default="daqp", help="daqp | proxqp | any qpsolvers name")
+    t.add_argument("--log", default=None, help="MCAP log path (default runs/track_R.mcap)")
+    t.add_argument("--no-log", action="store_true")
+    t.add_argument("--json", action="store_true", help="print the figures as JSON (last line)")
+    t.set_defaults(func=cmd_track)
+
+    r = sub.add_parser("robots", help="list the robots in robots/")
+    r.set_defaults(func=cmd_robots)
+
+    c = sub.add_parser("check-config", help="load and validate a robot config")
+    c.add_argument("robot")
+    c.set_defaults(func=cmd_check_config)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"qp-cobot: configuration error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        _ = t0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
