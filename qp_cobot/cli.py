@@ -172,6 +172,13 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check-config", help="load and validate a robot config")
     c.add_argument("robot")
     c.set_defaults(func=cmd_check_config)
+
+    import importlib
+    import pkgutil
+
+    from . import commands
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
+        importlib.import_module(f"{commands.__name__}.{info.name}").register(sub)
     return p
 
 

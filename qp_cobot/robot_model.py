@@ -64,6 +64,7 @@ class RobotModel:
         self.nq = self.model.nq
         self.q = np.zeros(self.nq)
         self._jcache: dict[int, np.ndarray] = {}
+        self._pcache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ kinematics
     def update(self, q: np.ndarray) -> None:
@@ -72,6 +73,15 @@ class RobotModel:
         pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
         self._jcache.clear()
+        self._pcache.clear()
+
+    def frame_pose(self, fid: int) -> tuple[np.ndarray, np.ndarray]:
+        """(p_world [m], R_world_frame) of frame ``fid``, cached for the current cycle."""
+        pr = self._pcache.get(fid)
+        if pr is None:
+            M = self.data.oMf[fid]
+            pr = self._pcache[fid] = (M.translation, M.rotation)
+        return pr
 
     def jacobian_world_aligned(self, fid: int) -> np.ndarray:
         """6×n Jacobian of frame ``fid`` (world-aligned), cached for the current cycle.

@@ -23,6 +23,7 @@ import numpy as np
 
 from .backends.base import WrenchSample
 from .config import ToolConfig
+from .qp._kernels import compensate_wrench as _compensate
 
 G_WORLD = np.array([0.0, 0.0, -9.81])   # [m/s²]
 
@@ -64,13 +65,17 @@ class WrenchPipeline:
     def __init__(self, tool: ToolConfig, lowpass_gain: float = 20.0):
         self.tool = tool
         self.lowpass_gain = lowpass_gain         # K_f [1/s] of (4.1)
-        self._mg_world = tool.mass * G_WORLD     # [N] the tool's weight, world
         self.state = WrenchState()
         self._started = False
+        self._low = np.zeros((2, 3))             # low-passed [f_world; tau_world]
+        self.set_tool(tool)
 
     def set_tool(self, tool: ToolConfig) -> None:
+        """Use new tool parameters (e.g. after identification)."""
         self.tool = tool
-        self._mg_world = tool.mass * G_WORLD
+        self._mg_world = tool.mass * G_WORLD     # [N] the tool's weight, world
+        self._offset6 = np.concatenate((tool.force_offset, tool.torque_offset))
+        self._com = np.ascontiguousarray(tool.com_in_sensor, dtype=float)
 
     def gravity_wrench_sensor(self, R_world_sensor: np.ndarray) -> np.ndarray:
         """The tool's weight and moment as the sensor sees them at rest (sensor frame)."""
@@ -78,26 +83,18 @@ class WrenchPipeline:
         return np.concatenate((mg_sensor, cross(self.tool.com_in_sensor, mg_sensor)))
 
     def process(self, sample: WrenchSample, R_world_sensor: np.ndarray, dt: float) -> WrenchState:
-        f_s = sample.force
-        tau_s = sample.torque
-        if not (np.isfinite(f_s).all() and np.isfinite(tau_s).all()):
-            raise SensorFault(f"F/T sample {sample.seq} at t={sample.t:.4f} s contains NaN/inf")
+        """Compensate one raw sample with the sensor orientation R_world_sensor (from FK)."""
         st = self.state
-        f_w = R_world_sensor @ (f_s - self.tool.force_offset) - self._mg_world
-        r_world = R_world_sensor @ self.tool.com_in_sensor
-        tau_w = (R_world_sensor @ (tau_s - self.tool.torque_offset)
-                 - cross(r_world, self._mg_world))
-        if not self._started:
-            st.f_world_low = f_w.copy()
-            st.tau_world_low = tau_w.copy()
-            self._started = True
-        else:
-            k = min(self.lowpass_gain * dt, 1.0)
-            st.f_world_low = st.f_world_low + k * (f_w - st.f_world_low)
-            st.tau_world_low = st.tau_world_low + k * (tau_w - st.tau_world_low)
+        W = np.empty((2, 3))                     # rows: f_world [N], tau_world [N·m]
+        k = min(self.lowpass_gain * dt, 1.0)
+        ok = _compensate(sample.force, sample.torque, R_world_sensor, self._com, self._offset6,
+                         self._mg_world, self._low, k, self._started, W)
+        if not ok:
+            raise SensorFault(f"F/T sample {sample.seq} at t={sample.t:.4f} s contains NaN/inf")
+        self._started = True
         st.t = sample.t
-        st.f_world = f_w
-        st.tau_world = tau_w
-        st.raw = np.concatenate((f_s, tau_s))
+        st.f_world, st.tau_world = W[0], W[1]
+        st.f_world_low, st.tau_world_low = self._low[0].copy(), self._low[1].copy()
+        st.raw = np.concatenate((sample.force, sample.torque))
         st.seq = sample.seq
         return st

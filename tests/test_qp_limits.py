@@ -66,9 +66,8 @@ def _state(rig, rng):
                                            cfg.q_min + rng.uniform(0, 1e-3, cfg.nq)), q)
     dq_prev = rng.uniform(-cfg.v_max, cfg.v_max) * rng.uniform(0, 1)
     rig.model.update(q)
-    lb, ub = rig.pos_limit.bounds(rig.model, q, dq_prev, dt)
-    if lb is None:
-        lb, ub = -cfg.v_max, cfg.v_max
+    rig.pos_limit.bounds(rig.model, q, dq_prev, dt)
+    lb, ub = rig.pos_limit.pos_lo, rig.pos_limit.pos_hi     # the position bounds alone
     inside = (q >= cfg.q_min) & (q <= cfg.q_max)
     dq_prev = np.where(inside, np.clip(dq_prev, lb, ub), dq_prev)
     Jv = rig.model.jacobian("tcp")[:3]
@@ -264,8 +263,7 @@ def test_report_lists_tasks_and_limits():
     rig.frame.set_velocity(np.r_[0.05, 0, 0, 0, 0, 0])
     rig.ctl.solve(np.zeros(rig.cfg.nq), rig.cfg.period)
     text = rig.ctl.report()
-    for word in ("frame[tcp]", "posture", "damping", "joint_position", "joint_velocity",
-                 "joint_acceleration", "tcp_speed", "residual"):
+    for word in ("frame[tcp]", "posture", "damping", "joint_limits", "tcp_speed", "residual"):
         assert word in text
     assert "FrameTask" in repr(rig.frame) and "tcp" in repr(rig.cap)
 
@@ -276,3 +274,24 @@ def test_position_limit_validation():
     lim = JointPositionLimit([-1.0], [1.0], a_max=[2.0])
     lb, ub = lim.bounds(None, np.array([0.999]), np.zeros(1), 0.01)
     assert ub[0] <= 0.1 + 1e-12 and lb[0] < 0
+
+
+def test_fused_joint_limits_equal_separate_limits():
+    """JointLimits (compiled) = acceleration ∩ velocity ∩ position limits (numpy classes)."""
+    from qp_cobot.qp import JointAccelerationLimit, JointLimits, JointVelocityLimit
+    cfg = load_robot_config("ur5")
+    model = RobotModel(cfg)
+    fused = JointLimits(cfg.q_min, cfg.q_max, cfg.v_max, cfg.a_max)
+    sep = Controller(model, [DampingTask(1.0)],
+                     [JointAccelerationLimit(cfg.a_max), JointVelocityLimit(cfg.v_max),
+                      JointPositionLimit(cfg.q_min, cfg.q_max, a_max=cfg.a_max)])
+    rng = np.random.default_rng(9)
+    for _ in range(2000):
+        q = rng.uniform(cfg.q_min - 0.05, cfg.q_max + 0.05)
+        q = np.where(rng.random(6) < 0.3, cfg.q_max - rng.uniform(-0.01, 0.3, 6), q)
+        dq_prev = rng.uniform(-1.2, 1.2, 6) * cfg.v_max
+        dt = cfg.period
+        lo, hi = fused.bounds(model, q, dq_prev, dt)
+        model.update(q)
+        sep.solve(dq_prev, dt)
+        assert np.allclose(lo, sep.lb, atol=1e-12) and np.allclose(hi, sep.ub, atol=1e-12)

@@ -4,6 +4,7 @@ from .controller import Controller, SolveInfo, decelerate
 from .limits import (
     HalfSpaceWall,
     JointAccelerationLimit,
+    JointLimits,
     JointPositionLimit,
     JointVelocityLimit,
     Limit,
@@ -19,6 +20,7 @@ __all__ = [
     "HalfSpaceWall",
     "InfeasibleQP",
     "JointAccelerationLimit",
+    "JointLimits",
     "JointPositionLimit",
     "JointVelocityLimit",
     "Limit",
@@ -36,9 +38,7 @@ __all__ = [
 
 def standard_limits(cfg, tcp_speed: float | None = None, walls=()):
     """The robot's joint limits from its config, optionally a TCP speed cap [m/s] and walls."""
-    pos = JointPositionLimit(cfg.q_min, cfg.q_max, a_max=cfg.a_max)
-    pos.set_far_speed(cfg.v_max)
-    lims = [pos, JointVelocityLimit(cfg.v_max), JointAccelerationLimit(cfg.a_max)]
+    lims = [JointLimits(cfg.q_min, cfg.q_max, cfg.v_max, cfg.a_max)]
     if tcp_speed is not None:
         lims.append(TcpSpeedLimit(tcp_speed))
     lims.extend(walls)

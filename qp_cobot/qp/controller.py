@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..robot_model import RobotModel
+from ._kernels import add_weighted_normal as _add_normal
 from .limits import INF, Limit, TcpSpeedLimit
 from .solvers import QPError, QPSolver, make_solver
 from .tasks import Task
@@ -47,6 +48,8 @@ class Controller:
         self.ub = np.zeros(self.n)
         self._box_bounds: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._caps: list[TcpSpeedLimit] = []
+        self._H = np.zeros((self.n, self.n))
+        self._f = np.zeros(self.n)
         self._rows_now: list = []
         self._rows_used: list = []
         self._jac: list = [None] * len(self.tasks)
@@ -88,35 +91,35 @@ class Controller:
 
     # ------------------------------------------------------------------ the cycle
     def solve(self, dq_prev: np.ndarray, dt: float) -> np.ndarray:
-        """q̇ [rad/s] for this cycle. Raises :class:`QPError` (never returns NaN)."""
+        """q̇ [rad/s] for this cycle. Raises :class:`QPError` (never returns NaN).
+
+        TCP speed caps are lazy constraints: the QP is solved without them first and
+        their rows are added only if the solution breaks a cap (then exact, see
+        :class:`TcpSpeedLimit`).
+        """
         t0 = time.perf_counter()
         model = self.model
         q = model.q
-        H = None
-        f = None
+        H = self._H
+        f = self._f
+        H.fill(0.0)
+        f.fill(0.0)
         diag = 0.0                                # Σ w² of the J = I tasks
         jac = self._jac
         for i, task in enumerate(self.tasks):
             J, v = task.compute(model, dq_prev, dt)
             task.reference = v
-            w = task.weight
             if task.diagonal:
+                w = task.weight
                 w2 = w * w
                 diag = diag + w2
                 jac[i] = None
-                if task.zero_reference:
-                    continue
-                g = w2 * v
+                if not task.zero_reference:
+                    f -= w2 * v
             else:
-                Jw2 = J.T * (w * w)              # n×m
-                H = Jw2 @ J if H is None else H + Jw2 @ J
-                g = Jw2 @ v
+                _add_normal(H, f, J, task.w2(len(v)), v)
                 jac[i] = J
-            f = g if f is None else f + g
-        if H is None:
-            H = np.zeros((self.n, self.n))
         H.flat[:: self.n + 1] += diag
-        f = -f if f is not None else np.zeros(self.n)
 
         # box: intersect in priority order, clipping lower-priority bounds into the box
         lo = hi = None
@@ -137,35 +140,42 @@ class Controller:
 
         rows = self._rows_now
         rows.clear()
-        caps = self._caps
-        caps.clear()
         for lim in self._rows:
-            if lim.is_cap:
-                if not lim.may_bind(model, lo, hi):
-                    continue
-                caps.append(lim)
-            rows.append(lim.rows(model, q, dq_prev, dt))
+            if not lim.is_cap:
+                rows.append(lim.rows(model, q, dq_prev, dt))
         A, rlo, rhi = self._stack(rows)
         if not np.isfinite(f @ f):
             raise QPError("non-finite task data (NaN in a reference or the joint state?)")
-        # (the factor 2 of the least-squares cost does not change the minimiser)
         dq = self.solver.solve(H, f, lo, hi, A, rlo, rhi)
         solves = 1
         status = "ok"
-        if caps and any(c.exceeds(dq) for c in caps):
-            # a point inside the ball that meets every linear constraint: last cycle's
-            # command if it still does, else the QP over the inner polytope
-            dq_in = dq_prev
-            if not self._feasible(dq_prev, lo, hi, A, rlo, rhi, caps):
-                inner = [lim.rows(model, q, dq_prev, dt, inner=lim.is_cap) for lim in self._rows
-                         if lim in caps or not lim.is_cap]
-                Ai, loi, hii = self._stack(inner)
-                dq_in = self.solver.solve(H, f, lo, hi, Ai, loi, hii)
-                solves += 1
-            for c in caps:
-                if c.exceeds(dq):
-                    dq = c.blend(dq_in, dq)
-            status = "ok (tcp cap blended)"
+        caps = self._caps
+        caps.clear()
+        for lim in self._rows:
+            if lim.is_cap and lim.exceeds_at(model, dq):
+                caps.append(lim)
+        if caps:
+            # add every cap's rows (26-facet outer polytope + last cycle's direction)
+            caps[:] = [lim for lim in self._rows if lim.is_cap]
+            rows_c = rows + [c.rows(model, q, dq_prev, dt) for c in caps]
+            A, rlo, rhi = self._stack(rows_c)
+            dq = self.solver.solve(H, f, lo, hi, A, rlo, rhi)
+            solves += 1
+            status = "ok (tcp cap rows)"
+            if any(c.exceeds(dq) for c in caps):
+                # blend towards a point inside the ball that meets every linear constraint:
+                # last cycle's command if it still does, else the inner-polytope QP
+                dq_in = dq_prev
+                if not self._feasible(dq_prev, lo, hi, A, rlo, rhi, caps):
+                    inner = rows + [c.rows(model, q, dq_prev, dt, inner=True) for c in caps]
+                    Ai, loi, hii = self._stack(inner)
+                    dq_in = self.solver.solve(H, f, lo, hi, Ai, loi, hii)
+                    solves += 1
+                for c in caps:
+                    if c.exceeds(dq):
+                        dq = c.blend(dq_in, dq)
+                status = "ok (tcp cap blended)"
+            rows = rows_c
         if not np.isfinite(dq @ dq):
             raise QPError(f"{self.solver.name} returned a non-finite solution")
         self.dq = dq
@@ -211,20 +221,23 @@ class Controller:
             if lb_i is None:
                 lim.active, lim.activity = False, ""
                 continue
+            if hasattr(lim, "describe"):
+                lim.activity = lim.describe(dq, tol)
+                lim.active = bool(lim.activity)
+                continue
             at_lo = np.abs(dq - lb_i) < tol
             at_hi = np.abs(dq - ub_i) < tol
             lim.active = bool(at_lo.any() or at_hi.any())
             lim.activity = ",".join(f"q{j}{'-' if at_lo[j] else '+'}"
                                     for j in np.flatnonzero(at_lo | at_hi))
-        used = iter(self._rows_used)
+        used = iter(self._rows_used)      # non-cap rows first, in order; then the caps'
         for lim in self._rows:
             if lim.is_cap:
                 if lim.Jv is not None:
                     lim.speed = float(np.linalg.norm(lim.Jv @ dq))
                 lim.active = lim.speed >= lim.v_max * (1 - 1e-6)
-                lim.activity = f"|v|={lim.speed * 1e3:.1f} mm/s of {lim.v_max * 1e3:.0f}"
-                if lim in self._caps:
-                    next(used)
+                lim.activity = (f"|v|={lim.speed * 1e3:.1f} mm/s of {lim.v_max * 1e3:.0f}"
+                                f"{' (rows added)' if lim in self._caps else ''}")
                 continue
             Ai, loi, hii = next(used)
             val = Ai @ dq

@@ -12,6 +12,7 @@ Cartesian limits return inequality rows lo ≤ A q̇ ≤ hi.
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 
@@ -153,6 +154,56 @@ class JointPositionLimit(Limit):
         return f"JointPositionLimit(braking={'on' if self.a_max is not None else 'off'})"
 
 
+class JointLimits(Limit):
+    """Joint acceleration, velocity and position limits fused in one box (the hot path).
+
+    The same equations as :class:`JointAccelerationLimit`, :class:`JointVelocityLimit`
+    and :class:`JointPositionLimit` (braking distance inside the range, recovery outside),
+    intersected in that priority order, computed by one compiled kernel.
+    """
+
+    name = "joint_limits"
+    priority = 0
+    box = True
+
+    def __init__(self, q_min, q_max, v_max, a_max, recovery_speed: float = 0.1):
+        super().__init__()
+        from . import _kernels
+        self._kernel = _kernels.joint_box
+        self.q_min = np.ascontiguousarray(q_min, dtype=float)
+        self.q_max = np.ascontiguousarray(q_max, dtype=float)
+        self.v_max = np.ascontiguousarray(v_max, dtype=float)
+        self.a_max = np.ascontiguousarray(a_max, dtype=float)
+        self.recovery_speed = float(recovery_speed)
+        n = len(self.q_max)
+        self.lo, self.hi = np.zeros(n), np.zeros(n)
+        self.pos_lo, self.pos_hi = np.zeros(n), np.zeros(n)   # position bounds alone
+        self._dq_prev = np.zeros(n)
+        self._dt = 1.0
+
+    def bounds(self, model, q, dq_prev, dt):
+        self._dq_prev = dq_prev
+        self._dt = dt
+        self._kernel(q, dq_prev, dt, self.q_min, self.q_max, self.v_max, self.a_max,
+                     self.recovery_speed, self.lo, self.hi, self.pos_lo, self.pos_hi)
+        return self.lo, self.hi
+
+    def describe(self, dq, tol=1e-7) -> str:
+        """Which joints sit on which bound (for the report)."""
+        out = []
+        u = self.a_max * self._dt
+        for j in range(len(dq)):
+            for bound, label in ((self._dq_prev[j] - u[j], "acc-"), (self._dq_prev[j] + u[j], "acc+"),
+                                 (-self.v_max[j], "vel-"), (self.v_max[j], "vel+"),
+                                 (self.pos_lo[j], "pos-"), (self.pos_hi[j], "pos+")):
+                if abs(dq[j] - bound) < tol:
+                    out.append(f"q{j}:{label}")
+        return ",".join(out)
+
+    def __repr__(self) -> str:
+        return "JointLimits(acceleration > velocity > position with braking)"
+
+
 def _direction_set() -> np.ndarray:
     """26 unit directions (cube faces, edges, corners)."""
     D = [np.array(d, float) for d in itertools.product((-1, 0, 1), repeat=3) if any(d)]
@@ -213,19 +264,16 @@ class TcpSpeedLimit(Limit):
         hi = np.full(len(self._dirs), self.v_max * (_INNER if inner else 1.0))
         return self._dirs @ Jv, self._lo, hi
 
-    def may_bind(self, model, lb, ub) -> bool:
-        """False when no q̇ in the box can reach v_max: the rows can be skipped."""
+    def exceeds_at(self, model: RobotModel, dq) -> bool:
+        """‖J_v q̇‖ > v_max at the model's current state."""
         if self._fid is None:
             self._fid = model.frame_id(self.frame)
-        Jv = model.jacobian_world_aligned(self._fid)[:3]
-        self.Jv = Jv
-        # ‖J_v x‖ ≤ ‖J_v‖_F ‖x‖ with |x_j| ≤ max(|lb_j|, |ub_j|)
-        x = np.maximum(np.abs(lb), np.abs(ub))
-        flat = Jv.ravel()
-        return (flat @ flat) * (x @ x) > self.v_max * self.v_max
+        self.Jv = model.jacobian_world_aligned(self._fid)[:3]
+        return self.exceeds(dq)
 
     def exceeds(self, dq) -> bool:
-        self.speed = float(np.linalg.norm(self.Jv @ dq))
+        v = self.Jv @ dq
+        self.speed = math.sqrt(v @ v)
         return self.speed > self.v_max * (1.0 + 1e-12)
 
     def blend(self, dq_in: np.ndarray, dq_out: np.ndarray) -> np.ndarray:
@@ -273,19 +321,21 @@ class HalfSpaceWall(Limit):
         self.name = name or "wall"
         self._fid = None
         self.distance = np.inf
+        self._lo = np.array([-INF])
+        self._hi = np.zeros(1)
 
     def rows(self, model: RobotModel, q, dq_prev, dt, inner: bool = False):
         if self._fid is None:
             self._fid = model.frame_id(self.frame)
         Jv = model.jacobian_world_aligned(self._fid)[:3]
-        p = model.data.oMf[self._fid].translation
-        self.distance = self.offset - self.normal @ p        # [m] ≥ 0 inside
-        delta = self.distance
+        p = model.frame_pose(self._fid)[0]
+        self.distance = delta = self.offset - float(self.normal @ p)   # [m] ≥ 0 inside
         if delta > 0:
             hi = min(self.gain * delta / dt, (2.0 * self.decel * delta) ** 0.5)
         else:
             hi = max(self.gain * delta / dt, -self.recovery_speed)
-        return (self.normal @ Jv)[None, :], np.array([-INF]), np.array([hi])
+        self._hi[0] = hi
+        return (self.normal @ Jv)[None, :], self._lo, self._hi
 
     def __repr__(self) -> str:
         return f"HalfSpaceWall(n={np.round(self.normal, 3).tolist()}, d={self.offset})"

@@ -17,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..robot_model import RobotModel
+from ._kernels import pose_feedback as _pose_feedback
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 
@@ -67,9 +68,18 @@ class Task:
         if np.any(~np.isfinite(w_arr)) or np.any(w_arr < 0):
             raise ValueError(f"{self.name}: weight must be finite and >= 0, got {w}")
         self._weight = w_arr if w_arr.ndim else float(w_arr)
+        self._w2 = None
 
     def compute(self, model: RobotModel, dq_prev: np.ndarray, dt: float):
         raise NotImplementedError
+
+    def w2(self, m: int) -> np.ndarray:
+        """Squared weights as an m-vector (cached; rebuilt when the weight changes)."""
+        c = self._w2
+        if c is None or len(c) != m:
+            w = self._weight
+            c = self._w2 = np.ascontiguousarray(np.broadcast_to(np.square(w), (m,)), dtype=float)
+        return c
 
     def residual_norm(self) -> float:
         return float(np.linalg.norm(self.residual)) if self.residual is not None else float("nan")
@@ -104,13 +114,31 @@ class FrameTask(Task):
         else:
             self.expressed_in = "task"
             self._R_world_task = np.asarray(expressed_in, dtype=float)
+        self._gains = np.zeros(6)
         self.position_gain = position_gain          # [1/s]
         self.orientation_gain = orientation_gain    # [1/s]
-        self.twist_ff = np.zeros(6)                 # feed-forward, in `expressed_in` coords
+        self._zero6 = np.zeros(6)
+        self.twist_ff = self._zero6                 # feed-forward, in `expressed_in` coords
         self.T_world_target: np.ndarray | None = None
         self._fid = None
         self._J6 = np.zeros((6, 0))
         self.error = np.zeros(6)                    # last pose error (world) [m; rad]
+
+    @property
+    def position_gain(self) -> float:
+        return float(self._gains[0])
+
+    @position_gain.setter
+    def position_gain(self, k: float) -> None:
+        self._gains[:3] = k
+
+    @property
+    def orientation_gain(self) -> float:
+        return float(self._gains[3])
+
+    @orientation_gain.setter
+    def orientation_gain(self, k: float) -> None:
+        self._gains[3:] = k
 
     def set_task_frame(self, R_world_task: np.ndarray) -> None:
         """Express the rows in a (moving) task frame R_world_task."""
@@ -123,18 +151,18 @@ class FrameTask(Task):
         self.T_world_target = None
 
     def set_target(self, T_world_target: np.ndarray, twist_ff: np.ndarray | None = None) -> None:
-        """Track a pose (4×4, world) with feed-forward twist (``expressed_in`` coords)."""
-        self.T_world_target = np.asarray(T_world_target, dtype=float)
-        self._p_target = self.T_world_target[:3, 3].copy()
-        self._R_target = self.T_world_target[:3, :3].copy()
-        self._gains = np.repeat([self.position_gain, self.orientation_gain], 3)
-        self.twist_ff = np.zeros(6) if twist_ff is None else np.asarray(twist_ff, dtype=float)
+        """Track a pose (4×4, world) with feed-forward twist (``expressed_in`` coords).
+        The arrays are used by reference: pass new arrays rather than mutating them."""
+        self.T_world_target = T_world_target        # kept by reference (views below)
+        self._p_target = T_world_target[:3, 3]
+        self._R_target = T_world_target[:3, :3]
+        self.twist_ff = self._zero6 if twist_ff is None else twist_ff
 
     def _rotation(self, model: RobotModel, fid: int):
         if self.expressed_in == "world":
             return None
         if self.expressed_in == "local":
-            return model.data.oMf[fid].rotation
+            return model.frame_pose(fid)[1]
         return self._R_world_task
 
     def compute(self, model: RobotModel, dq_prev, dt):
@@ -144,15 +172,13 @@ class FrameTask(Task):
         J = model.jacobian_world_aligned(fid)
         R = self._rotation(model, fid)
         if self.T_world_target is not None:
-            oMf = model.data.oMf[fid]
+            p, R_frame = model.frame_pose(fid)
             e = self.error
-            e[:3] = self._p_target - oMf.translation
-            e[3:] = pin.log3(self._R_target @ oMf.rotation.T)
-            if R is None:
-                v = self.twist_ff + self._gains * e
-            else:
-                fb = self._gains * e
-                v = self.twist_ff + np.concatenate((R.T @ fb[:3], R.T @ fb[3:]))
+            v = np.empty(6)
+            _pose_feedback(self._p_target, self._R_target, p, R_frame, self._gains,
+                           self._zero6 if R is not None else self.twist_ff, e, v)
+            if R is not None:                   # feedback (world) → task frame, then + ff
+                v = self.twist_ff + np.concatenate((R.T @ v[:3], R.T @ v[3:]))
         else:
             v = self.twist_ff
         if R is not None:

@@ -1,0 +1,178 @@
+"""Compiled (numba) kernels for the per-cycle hot path.
+
+Each replaces a dozen small numpy calls (≈ 0.6 µs each on a 6-vector) by one call.
+They are plain loops over joints/rows; the same equations are documented where they are
+used (limits.py, controller.py). ``cache=True`` keeps the compiled code in __pycache__.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+INF = 1e30
+
+
+@numba.njit(cache=True, fastmath=False)
+def braking_bound(d: float, u: float, dt: float) -> float:
+    """Largest q̇ ≥ 0 from which braking at u = a·dt per cycle stops within d ≥ 0 [rad]:
+    K = ⌊(√(1 + 8d/(u·dt)) − 1)/2⌋,  q̇ = d/((K+1)·dt) + K·u/2."""
+    K = math.floor(0.5 * (math.sqrt(1.0 + 8.0 * d / (u * dt)) - 1.0))
+    return d / ((K + 1.0) * dt) + 0.5 * K * u
+
+
+@numba.njit(cache=True, fastmath=False)
+def joint_box(q, dq_prev, dt, q_min, q_max, v_max, a_max, recovery, lo, hi, plo, phi):
+    """Box on q̇ from acceleration (highest priority), velocity, then position limits.
+
+    Writes lo/hi (the box) and plo/phi (the position bounds alone, for introspection).
+    A lower-priority bound that conflicts is clipped into the higher-priority interval,
+    so the box is never empty.
+    """
+    n = q.shape[0]
+    for j in range(n):
+        u = a_max[j] * dt
+        l = dq_prev[j] - u
+        h = dq_prev[j] + u
+        # velocity, clipped into the acceleration interval
+        vl = min(max(-v_max[j], l), h)
+        vh = max(min(v_max[j], h), l)
+        l, h = vl, vh
+        # position: braking distance inside, recovery outside
+        d_up = q_max[j] - q[j]
+        d_lo = q[j] - q_min[j]
+        if d_up >= 0.0:
+            pu = braking_bound(d_up, u, dt)
+        else:
+            pu = -min(recovery, -d_up / dt)
+        if d_lo >= 0.0:
+            pl = -braking_bound(d_lo, u, dt)
+        else:
+            pl = min(recovery, -d_lo / dt)
+        if d_lo < 0.0:
+            pu = INF
+        if d_up < 0.0:
+            pl = -INF
+        plo[j] = pl
+        phi[j] = pu
+        lo[j] = min(max(pl, l), h)
+        hi[j] = max(min(pu, h), l)
+
+
+@numba.njit(cache=True, fastmath=False)
+def add_weighted_normal(H, f, J, w2, v):
+    """H += Jᵀ diag(w2) J;  f −= Jᵀ diag(w2) v   (one least-squares task ‖W(Jq̇ − v)‖²)."""
+    m, n = J.shape
+    for i in range(n):
+        s = 0.0
+        for r in range(m):
+            s += J[r, i] * w2[r] * v[r]
+        f[i] -= s
+        for k in range(i, n):
+            s = 0.0
+            for r in range(m):
+                s += J[r, i] * w2[r] * J[r, k]
+            H[i, k] += s
+            if k != i:
+                H[k, i] += s
+
+
+@numba.njit(cache=True, fastmath=False)
+def log3(R, out):
+    """Rotation vector of R (axis·angle, the inverse of Rodrigues' formula) into out."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    c = min(max(0.5 * (tr - 1.0), -1.0), 1.0)
+    th = math.acos(c)
+    wx = R[2, 1] - R[1, 2]
+    wy = R[0, 2] - R[2, 0]
+    wz = R[1, 0] - R[0, 1]
+    if th < 1e-6:                       # θ/(2 sin θ) → 1/2 (+ θ²/12)
+        k = 0.5 + th * th / 12.0
+        out[0], out[1], out[2] = k * wx, k * wy, k * wz
+    elif th > math.pi - 1e-6:           # near π: axis from the symmetric part
+        for i in range(3):
+            out[i] = math.sqrt(max(0.5 * (R[i, i] + 1.0), 0.0)) * th
+        # signs from the off-diagonal terms, relative to the largest component
+        i0 = 0
+        if out[1] > out[i0]:
+            i0 = 1
+        if out[2] > out[i0]:
+            i0 = 2
+        for i in range(3):
+            if i != i0 and R[i0, i] + R[i, i0] < 0.0:
+                out[i] = -out[i]
+        # below π the axis sign is the antisymmetric part's
+        if out[0] * wx + out[1] * wy + out[2] * wz < 0.0:
+            out[0], out[1], out[2] = -out[0], -out[1], -out[2]
+    else:
+        k = th / (2.0 * math.sin(th))
+        out[0], out[1], out[2] = k * wx, k * wy, k * wz
+
+
+@numba.njit(cache=True, fastmath=False)
+def pose_feedback(p_target, R_target, p, R, gains, ff, err, v):
+    """err = [p_target − p; log3(R_target Rᵀ)] (world) and v = ff + gains ⊙ err."""
+    Re = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += R_target[i, k] * R[j, k]
+            Re[i, j] = s
+        err[i] = p_target[i] - p[i]
+    w = np.empty(3)
+    log3(Re, w)
+    for i in range(3):
+        err[3 + i] = w[i]
+    for i in range(6):
+        v[i] = ff[i] + gains[i] * err[i]
+
+
+def warm_up() -> None:
+    """Compile (or load from cache) every kernel once."""
+    z = np.zeros(2)
+    joint_box(z, z, 0.01, -np.ones(2), np.ones(2), np.ones(2), np.ones(2), 0.1,
+              z.copy(), z.copy(), z.copy(), z.copy())
+    add_weighted_normal(np.zeros((2, 2)), np.zeros(2), np.eye(2), np.ones(2), z)
+    z3 = np.zeros(3)
+    pose_feedback(z3, np.eye(3), z3, np.eye(3), np.ones(6), np.zeros(6), np.zeros(6),
+                  np.zeros(6))
+    compensate_wrench(z3, z3, np.eye(3), z3, np.zeros(6), z3, np.zeros((2, 3)), 0.1, False,
+                      np.zeros((2, 3)))
+
+
+@numba.njit(cache=True, fastmath=False)
+def compensate_wrench(f_s, tau_s, R, com_s, offset6, mg_world, low, k, started, out):
+    """Gravity compensation (3.5)–(3.6) and low-pass (4.1), sensor → world.
+
+    out[0] = R (f_s − F0) − m g_world,  out[1] = R (τ_s − T0) − r_world × m g_world with
+    r_world = R c_s; low ← low + k (out − low) (low = out on the first sample).
+    Returns False when the sample holds NaN/inf (nothing is written then).
+    """
+    for i in range(3):
+        if not (math.isfinite(f_s[i]) and math.isfinite(tau_s[i])):
+            return False
+    r = np.empty(3)
+    for i in range(3):
+        a = 0.0
+        b = 0.0
+        c = 0.0
+        for j in range(3):
+            a += R[i, j] * (f_s[j] - offset6[j])
+            b += R[i, j] * (tau_s[j] - offset6[3 + j])
+            c += R[i, j] * com_s[j]
+        out[0, i] = a - mg_world[i]
+        out[1, i] = b
+        r[i] = c
+    out[1, 0] -= r[1] * mg_world[2] - r[2] * mg_world[1]
+    out[1, 1] -= r[2] * mg_world[0] - r[0] * mg_world[2]
+    out[1, 2] -= r[0] * mg_world[1] - r[1] * mg_world[0]
+    for i in range(2):
+        for j in range(3):
+            if started:
+                low[i, j] += k * (out[i, j] - low[i, j])
+            else:
+                low[i, j] = out[i, j]
+    return True
