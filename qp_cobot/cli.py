@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -54,32 +53,33 @@ def run_tracking(robot: str, radius: float = 0.05, speed: float = 0.1, turns: fl
     return fig, res, skill
 
 
-def plot_tracking(skill, log_path: str | None, png: Path) -> None:
-    """TCP path against the reference circle and the error over time."""
+def plot_tracking(cfg, skill, log_path: str, png: Path) -> None:
+    """TCP path (FK of the logged joint positions) against the reference circle, and the
+    tracking error over time."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .log import read_log
+    from .robot_model import RobotModel
+
     path = skill.path
     s = np.linspace(0.0, path.duration, 600)
     ref = np.array([path.sample(t)[0][:3, 3] for t in s])
-    err = np.asarray(skill._m.err) * 1e3
+    data = read_log(log_path)
+    model = RobotModel(cfg)
+    p = np.array([model.fk(q)[:3, 3] for q in data["q"]])
+    t = np.asarray(data["t"]) - data["t"][0]
+    err = np.asarray(skill.tracking_error) * 1e3
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
     ax1.plot(ref[:, 0] * 1e3, ref[:, 1] * 1e3, "k--", label="reference")
-    if log_path:
-        from .log import read_log
-        from .robot_model import RobotModel
-        data = read_log(log_path)
-        model = RobotModel(skill._cfg) if hasattr(skill, "_cfg") else None
-        if model is not None:
-            p = np.array([model.fk(q)[:3, 3] for q in data["q"]])
-            ax1.plot(p[:, 0] * 1e3, p[:, 1] * 1e3, label="TCP (measured q)")
+    ax1.plot(p[:, 0] * 1e3, p[:, 1] * 1e3, label="TCP (FK of measured q)")
     ax1.set_xlabel("x [mm]")
     ax1.set_ylabel("y [mm]")
     ax1.axis("equal")
     ax1.legend()
-    ax1.set_title("TCP path, world xy")
-    ax2.plot(np.arange(len(err)) * skill._dt, err)
+    ax1.set_title(f"{cfg.name}: TCP path, world xy")
+    ax2.plot(t[: len(err)], err)
     ax2.set_xlabel("t [s]")
     ax2.set_ylabel("|p_tcp − p_ref| [mm]")
     ax2.set_title("tracking error")
@@ -116,10 +116,8 @@ def cmd_demo(args) -> int:
     _progress(f"qp_cobot demo: circle tracking on the simulated {robot} (MuJoCo) ...")
     log = str(out / f"demo_{robot}.mcap")
     fig, res, skill = run_tracking(robot, log_path=log)
-    skill._cfg = load_robot_config(robot)
-    skill._dt = fig["period_s"]
     png = out / f"demo_{robot}_tracking.png"
-    plot_tracking(skill, log, png)
+    plot_tracking(load_robot_config(robot), skill, log, png)
     _progress(f"  TCP error RMS {fig['tcp_err_rms_mm']:.3f} mm (max {fig['tcp_err_max_mm']:.3f}),"
               f" {fig['limit_violations']} limit violations, controller cycle median "
               f"{fig['cycle_us_median']:.1f} us")
@@ -184,14 +182,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    t0 = time.perf_counter()
     try:
         return args.func(args)
     except ConfigError as exc:
         print(f"qp-cobot: configuration error: {exc}", file=sys.stderr)
         return 2
-    finally:
-        _ = t0
 
 
 if __name__ == "__main__":

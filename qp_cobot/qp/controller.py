@@ -9,6 +9,7 @@ i.e. ½ q̇ᵀ H q̇ + fᵀ q̇ with H = 2 Σ J_iᵀW_i²J_i and f = −2 Σ J_i
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -144,7 +145,7 @@ class Controller:
             if not lim.is_cap:
                 rows.append(lim.rows(model, q, dq_prev, dt))
         A, rlo, rhi = self._stack(rows)
-        if not np.isfinite(f @ f):
+        if not math.isfinite(f @ f):
             raise QPError("non-finite task data (NaN in a reference or the joint state?)")
         dq = self.solver.solve(H, f, lo, hi, A, rlo, rhi)
         solves = 1
@@ -176,7 +177,7 @@ class Controller:
                         dq = c.blend(dq_in, dq)
                 status = "ok (tcp cap blended)"
             rows = rows_c
-        if not np.isfinite(dq @ dq):
+        if not math.isfinite(dq @ dq):
             raise QPError(f"{self.solver.name} returned a non-finite solution")
         self.dq = dq
         self._rows_used = list(rows)

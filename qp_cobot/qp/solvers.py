@@ -45,26 +45,42 @@ class DaqpSolver(QPSolver):
         self._daqp = daqp
         # tight primal tolerance: an inactive bound may otherwise be overshot by 1e-6
         self.settings = {"primal_tol": 1e-12, **settings}
+        self._primal_tol = self.settings["primal_tol"]
+        if set(self.settings) != {"primal_tol"}:
+            extra = dict(self.settings)
+            self._solve = lambda *a, **k: daqp.solve(*a, **{**extra, **k})
+        else:
+            self._solve = daqp.solve
         self._sense: dict[int, np.ndarray] = {}
-        self.iterations = 0
+        self._buf: dict[int, tuple] = {}
+        self._A0: dict[int, np.ndarray] = {}
 
     def solve(self, H, f, lb, ub, A, lo, hi):
+        n = H.shape[0]
         if A is None or A.shape[0] == 0:
-            A = np.zeros((0, H.shape[0]))
+            A = self._A0.get(n)
+            if A is None:
+                A = self._A0[n] = np.zeros((0, n))
             bu, bl = ub, lb
         else:
-            bu = np.concatenate((ub, hi))
-            bl = np.concatenate((lb, lo))
+            m = n + A.shape[0]
+            buf = self._buf.get(m)
+            if buf is None:
+                buf = self._buf[m] = (np.empty(m), np.empty(m), np.zeros(m, dtype=np.int32))
+            bu, bl = buf[0], buf[1]
+            bu[:n] = ub
+            bu[n:] = hi
+            bl[:n] = lb
+            bl[n:] = lo
         sense = self._sense.get(len(bu))
         if sense is None:
             sense = self._sense[len(bu)] = np.zeros(len(bu), dtype=np.int32)
-        x, _, exitflag, info = self._daqp.solve(H, f, A, bu, bl, sense, **self.settings)
-        self.iterations = info.get("iterations", 0) if isinstance(info, dict) else 0
-        if exitflag == -1:
-            raise InfeasibleQP("DAQP: the QP is infeasible", exitflag)
+        x, _, exitflag, info = self._solve(H, f, A, bu, bl, sense, primal_tol=self._primal_tol)
         if exitflag < 1:
+            if exitflag == -1:
+                raise InfeasibleQP("DAQP: the QP is infeasible", exitflag)
             raise SolverFailed(f"DAQP failed with exit flag {exitflag}", exitflag)
-        return np.asarray(x)
+        return x
 
 
 class ProxQPSolver(QPSolver):

@@ -113,6 +113,11 @@ class CartesianMove(Skill):
     def metrics(self):
         return self._m.figures()
 
+    @property
+    def tracking_error(self) -> list[float]:
+        """[m] per cycle: |p_tcp(measured q) − p_ref|."""
+        return self._m.err
+
 
 class CirclePath:
     """A circle through the start point p0, in the plane spanned by u and w (world).
@@ -180,3 +185,8 @@ class TrackPath(Skill):
 
     def metrics(self):
         return self._m.figures()
+
+    @property
+    def tracking_error(self) -> list[float]:
+        """[m] per cycle: |p_tcp(measured q) − p_ref|."""
+        return self._m.err
