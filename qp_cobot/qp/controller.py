@@ -50,6 +50,7 @@ class Controller:
         self._box_bounds: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._caps: list[TcpSpeedLimit] = []
         self._H = np.zeros((self.n, self.n))
+        self._Hdiag = np.einsum("ii->i", self._H)      # writable view of H's diagonal
         self._f = np.zeros(self.n)
         self._rows_now: list = []
         self._rows_used: list = []
@@ -108,6 +109,11 @@ class Controller:
         diag = 0.0                                # Σ w² of the J = I tasks
         jac = self._jac
         for i, task in enumerate(self.tasks):
+            if task.zero_reference:              # damping: λ² on the diagonal only
+                w = task.weight
+                diag = diag + w * w
+                jac[i] = None
+                continue
             J, v = task.compute(model, dq_prev, dt)
             task.reference = v
             if task.diagonal:
@@ -115,12 +121,11 @@ class Controller:
                 w2 = w * w
                 diag = diag + w2
                 jac[i] = None
-                if not task.zero_reference:
-                    f -= w2 * v
+                f -= w2 * v
             else:
                 _add_normal(H, f, J, task.w2(len(v)), v)
                 jac[i] = J
-        H.flat[:: self.n + 1] += diag
+        self._Hdiag += diag
 
         # box: intersect in priority order, clipping lower-priority bounds into the box
         lo = hi = None
@@ -215,6 +220,8 @@ class Controller:
             return
         dq = self.dq
         for task, J in zip(self.tasks, self._jac):
+            if task.zero_reference:
+                task.reference = np.zeros(self.n)
             if task.reference is not None:
                 task.residual = (dq if J is None else J @ dq) - task.reference
         for lim in self._box:
