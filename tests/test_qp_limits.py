@@ -1,6 +1,7 @@
 """The QP never breaks a hard limit (property test over ≥ 10 000 states per robot)."""
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -295,3 +296,37 @@ def test_fused_joint_limits_equal_separate_limits():
         model.update(q)
         sep.solve(dq_prev, dt)
         assert np.allclose(lo, sep.lb, atol=1e-12) and np.allclose(hi, sep.ub, atol=1e-12)
+
+
+@pytest.mark.parametrize("with_target", [True, False])
+def test_fused_assembly_equals_generic(with_target):
+    """The compiled frame+posture fast path gives the generic per-task solution."""
+    cfg = load_robot_config("ur5")
+    model = RobotModel(cfg)
+    rng = np.random.default_rng(11)
+    frame = FrameTask("tcp", weight=[1, 1, 1, 0.5, 0.5, 0.5], position_gain=20,
+                      orientation_gain=10)
+    posture = PostureTask(cfg.home, weight=0.05, gain=2.0)
+    extra = PostureTask(cfg.home + 0.1, weight=0.02, gain=1.0, name="extra")
+    tasks = [frame, posture, extra, DampingTask(1e-3)]
+    fast = Controller(model, tasks, standard_limits(cfg, tcp_speed=V_CAP))
+    slow = Controller(model, tasks, standard_limits(cfg, tcp_speed=V_CAP))
+    slow._fused = None
+    assert fast._fused is not None
+    for _ in range(200):
+        q = cfg.home + rng.normal(scale=0.4, size=cfg.nq)
+        dq_prev = rng.normal(scale=0.1, size=cfg.nq)
+        model.update(q)
+        T = model.T_world("tcp").copy()
+        T[:3, 3] += rng.normal(scale=0.01, size=3)
+        T[:3, :3] = T[:3, :3] @ pin.exp3(rng.normal(scale=0.1, size=3))
+        if with_target:
+            frame.set_target(T, rng.normal(scale=0.05, size=6))
+        else:
+            frame.set_velocity(rng.normal(scale=0.1, size=6))
+        posture.set_target(cfg.home, rng.normal(scale=0.01, size=cfg.nq))
+        a = fast.solve(dq_prev, cfg.period)
+        ref_a = frame.reference.copy()
+        b = slow.solve(dq_prev, cfg.period)
+        assert np.allclose(a, b, atol=1e-10)
+        assert np.allclose(ref_a, frame.reference, atol=1e-12)

@@ -139,6 +139,10 @@ def warm_up() -> None:
     z3 = np.zeros(3)
     pose_feedback(z3, np.eye(3), z3, np.eye(3), np.ones(6), np.zeros(6), np.zeros(6),
                   np.zeros(6))
+    z6 = np.zeros(6)
+    frame_posture_normal(np.zeros((2, 2)), np.zeros(2), np.zeros((6, 2)), z3, np.eye(3), True,
+                         z3, np.eye(3), z6, z6, np.ones(6), True, z, z, 1.0, z, 0.01,
+                         np.zeros(6), np.zeros(6), np.zeros(2))
     compensate_wrench(z3, z3, np.eye(3), z3, np.zeros(6), z3, np.zeros((2, 3)), 0.1, False,
                       np.zeros((2, 3)))
 
@@ -176,3 +180,44 @@ def compensate_wrench(f_s, tau_s, R, com_s, offset6, mg_world, low, k, started, 
             else:
                 low[i, j] = out[i, j]
     return True
+
+
+@numba.njit(cache=True, fastmath=False)
+def frame_posture_normal(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
+                         use_posture, q_t, q, k_p, dq_ff_p, w2p, err, vf, vp):
+    """Fused assembly of the standard pair of tasks (controller fast path):
+
+    frame task (world-aligned, 6 rows):  vf = ff + gains ⊙ [p_t − p; log3(R_t Rᵀ)]
+                                         (vf = ff without a target),
+                                         H = Jᵀ W² J,  f = −Jᵀ W² vf;
+    posture task (J = I):                vp = k_p (q_t − q) + dq_ff_p,
+                                         H_ii += w2p,  f −= w2p vp.
+    H and f are overwritten. Returns False if any result is not finite.
+    """
+    if use_target:
+        pose_feedback(p_t, R_t, p, R, gains, ff, err, vf)
+    else:
+        for r in range(6):
+            vf[r] = ff[r]
+    m, n = J.shape
+    ok = True
+    for i in range(n):
+        s = 0.0
+        for r in range(m):
+            s += J[r, i] * w2f[r] * vf[r]
+        f[i] = -s
+        for k in range(i, n):
+            s = 0.0
+            for r in range(m):
+                s += J[r, i] * w2f[r] * J[r, k]
+            H[i, k] = s
+            H[k, i] = s
+    if use_posture:
+        for i in range(n):
+            vp[i] = k_p * (q_t[i] - q[i]) + dq_ff_p[i]
+            H[i, i] += w2p
+            f[i] -= w2p * vp[i]
+    for i in range(n):
+        if not math.isfinite(f[i]):
+            ok = False
+    return ok

@@ -17,9 +17,14 @@ import numpy as np
 
 from ..robot_model import RobotModel
 from ._kernels import add_weighted_normal as _add_normal
+from ._kernels import frame_posture_normal as _fused_normal
+from .limits import _INNER as INNER_RATIO
 from .limits import INF, Limit, TcpSpeedLimit
 from .solvers import QPError, QPSolver, make_solver
-from .tasks import Task
+from .tasks import FrameTask, PostureTask, Task
+
+_Z3 = np.zeros(3)
+_I3 = np.eye(3)
 
 
 @dataclass
@@ -51,6 +56,8 @@ class Controller:
         self._caps: list[TcpSpeedLimit] = []
         self._H = np.zeros((self.n, self.n))
         self._Hdiag = np.einsum("ii->i", self._H)      # writable view of H's diagonal
+        self._zero_n = np.zeros(self.n)
+        self._plan()
         self._f = np.zeros(self.n)
         self._rows_now: list = []
         self._rows_used: list = []
@@ -61,14 +68,31 @@ class Controller:
         self._details_fresh = True
 
     # ------------------------------------------------------------------ set-up
+    def _plan(self) -> None:
+        """Pick the fast path: the first world-expressed 6-row FrameTask and the first
+        scalar-weight PostureTask are assembled by one compiled kernel; every other task
+        goes through the generic per-task loop."""
+        i_f = next((i for i, t in enumerate(self.tasks) if type(t) is FrameTask
+                    and t.expressed_in == "world" and t.n_rows == 6), None)
+        i_p = next((i for i, t in enumerate(self.tasks) if type(t) is PostureTask
+                    and np.ndim(t.weight) == 0), None)
+        if i_f is None:
+            self._fused = None
+            return
+        pt = None if i_p is None else self.tasks[i_p]
+        self._fused = (i_f, self.tasks[i_f], i_p, pt)
+        self._others = [(i, t) for i, t in enumerate(self.tasks) if i not in (i_f, i_p)]
+
     def add_task(self, task: Task) -> Task:
         self.tasks.append(task)
         self._jac.append(None)
+        self._plan()
         return task
 
     def remove_task(self, task: Task) -> None:
         self.tasks.remove(task)
         self._jac.pop()
+        self._plan()
 
     def add_limit(self, limit: Limit) -> Limit:
         self.limits.append(limit)
@@ -104,11 +128,42 @@ class Controller:
         q = model.q
         H = self._H
         f = self._f
-        H.fill(0.0)
-        f.fill(0.0)
-        diag = 0.0                                # Σ w² of the J = I tasks
         jac = self._jac
-        for i, task in enumerate(self.tasks):
+        fused = self._fused
+        if fused is not None:
+            # the standard frame + posture pair in one compiled call (same equations)
+            i_f, ft, i_p, pt = fused
+            if ft._fid is None:
+                ft._fid = model.frame_id(ft.frame)
+            J = model.jacobian_world_aligned(ft._fid)
+            p, R = model.frame_pose(ft._fid)
+            tgt = ft.T_world_target is not None
+            vf = np.empty(6)
+            if pt is not None:
+                vp = np.empty(self.n)
+                ok = _fused_normal(H, f, J, p, R, tgt, ft._p_target if tgt else _Z3,
+                                   ft._R_target if tgt else _I3, ft._gains, ft.twist_ff,
+                                   ft.w2(6), True, pt.q_target, q, pt.gain,
+                                   self._zero_n if pt.dq_ff is None else pt.dq_ff,
+                                   pt.weight * pt.weight, ft.error, vf, vp)
+                pt.reference = vp
+                jac[i_p] = None
+            else:
+                ok = _fused_normal(H, f, J, p, R, tgt, ft._p_target if tgt else _Z3,
+                                   ft._R_target if tgt else _I3, ft._gains, ft.twist_ff,
+                                   ft.w2(6), False, q, q, 0.0, q, 0.0, ft.error, vf, vf)
+            if not ok:
+                raise QPError("non-finite task data (NaN in a reference or the joint state?)")
+            ft.reference = vf
+            ft._J6 = J
+            jac[i_f] = J
+            others = self._others
+        else:
+            H.fill(0.0)
+            f.fill(0.0)
+            others = enumerate(self.tasks)
+        diag = 0.0                                # Σ w² of the J = I tasks
+        for i, task in others:
             if task.zero_reference:              # damping: λ² on the diagonal only
                 w = task.weight
                 diag = diag + w * w
@@ -175,7 +230,14 @@ class Controller:
                 if not self._feasible(dq_prev, lo, hi, A, rlo, rhi, caps):
                     inner = rows + [c.rows(model, q, dq_prev, dt, inner=True) for c in caps]
                     Ai, loi, hii = self._stack(inner)
-                    dq_in = self.solver.solve(H, f, lo, hi, Ai, loi, hii)
+                    try:
+                        dq_in = self.solver.solve(H, f, lo, hi, Ai, loi, hii)
+                    except QPError:
+                        # the box (acceleration limits) does not reach the inner polytope,
+                        # e.g. at the cap when the Jacobian moved last command just outside
+                        dq_in = self._shrunk(dq_prev, lo, hi, A, rlo, rhi, caps)
+                        if dq_in is None:
+                            raise
                     solves += 1
                 for c in caps:
                     if c.exceeds(dq):
@@ -193,6 +255,23 @@ class Controller:
         info.solves = solves
         info.solve_time_s = time.perf_counter() - t0
         return dq
+
+    def _shrunk(self, dq_prev, lo, hi, A, rlo, rhi, caps):
+        """Last command scaled towards zero, as far as the box allows but not below the
+        inner polytope's speed: a point inside every cap and constraint, or None."""
+        nz = np.abs(dq_prev) > 1e-12
+        if not nz.any():
+            return None
+        a = lo[nz] / dq_prev[nz]
+        b = hi[nz] / dq_prev[nz]
+        s_lo = float(np.max(np.minimum(a, b)))
+        s_hi = float(np.min(np.maximum(a, b)))
+        if s_lo > s_hi:
+            return None
+        speed = max(float(np.linalg.norm(c.Jv @ dq_prev)) / c.v_max for c in caps)
+        s = min(max(s_lo, INNER_RATIO / max(speed, 1e-300)), s_hi, 1.0)
+        x = s * dq_prev
+        return x if self._feasible(x, lo, hi, A, rlo, rhi, caps) else None
 
     @staticmethod
     def _feasible(x, lo, hi, A, rlo, rhi, caps, tol=1e-12) -> bool:

@@ -86,6 +86,8 @@ class SimBackend(Backend):
             d.ctrl[self._act] = 0.0
         else:
             d.ctrl[self._act] = q0
+        self._ramp: tuple[np.ndarray, np.ndarray, int] | None = None   # position interface
+        self._q_ref = q0.copy()    # [rad] position reference reached at the period's end
         self._ext = None
         mujoco.mj_forward(m, d)
         self._nstep = 0            # physics steps taken since reset
@@ -128,7 +130,9 @@ class SimBackend(Backend):
 
     def send(self, dq: np.ndarray, q_target: np.ndarray) -> None:
         """Command for this period. Velocity robots track ``dq`` [rad/s] (the servo integrates
-        it into its position reference), position robots track ``q_target`` [rad].
+        it into its position reference), position robots track ``q_target`` [rad], reached
+        at the end of the period (the reference is interpolated linearly from the previous
+        target over the period's physics steps, like a controller's interpolator).
         A non-finite or mis-shaped command raises :class:`BackendError` and is not applied."""
         n = self.cfg.nq
         dq = np.asarray(dq, dtype=float).reshape(-1)
@@ -138,28 +142,48 @@ class SimBackend(Backend):
                                f"q_target {qt.shape}")
         if not (np.all(np.isfinite(dq)) and np.all(np.isfinite(qt))):
             raise BackendError(f"non-finite command rejected: dq={dq}, q_target={qt}")
-        self.data.ctrl[self._act] = dq if self._velocity else qt
+        if self._velocity:
+            self.data.ctrl[self._act] = dq
+        else:
+            # the controller's interpolator: the reference moves linearly from the last
+            # target to this one over the period (a staircase would shake the tool at the
+            # command rate, and a sensor sampling in step with it would see a bias)
+            self._ramp = (self._q_ref, qt.copy(), self._nstep)
+            self._q_ref = qt.copy()
 
     def sync(self) -> None:
         """Advance the physics by one control period, sampling the F/T sensor at its rate."""
-        m, d = self.model, self.data
+        d = self.data
         end = self._nstep + self._steps_per_cycle
         while self._next_sample_step <= end:
             k = self._next_sample_step - self._nstep
             if k > 0:
-                mujoco.mj_step(m, d, k)
-                self._nstep += k
+                self._advance(k)
             self._take_sample((self._nstep - 1) * self._dt)
             self._next_sample_step = self._sample_step(self._nsample)
             if self._ext is not None and self._ext[2] is not None:
                 self._apply_ext()
         k = end - self._nstep
         if k > 0:
-            mujoco.mj_step(m, d, k)
-            self._nstep = end
+            self._advance(k)
         d.time = end * self._dt    # no drift of the clock from summing timesteps
         if self._ext is not None and self._ext[2] is not None:
             self._apply_ext()
+
+    def _advance(self, k: int) -> None:
+        """k physics steps; a position reference is interpolated step by step."""
+        m, d = self.model, self.data
+        if self._ramp is None:
+            mujoco.mj_step(m, d, k)
+            self._nstep += k
+            return
+        q_from, q_to, n0 = self._ramp
+        n = self._steps_per_cycle
+        for _ in range(k):
+            a = min((self._nstep - n0 + 1) / n, 1.0)
+            d.ctrl[self._act] = q_from + a * (q_to - q_from)
+            mujoco.mj_step(m, d)
+            self._nstep += 1
 
     @property
     def time(self) -> float:

@@ -1,0 +1,1 @@
+"""Scripted use-case scenarios run in simulation with the simulated operator."""

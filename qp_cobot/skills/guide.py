@@ -1,0 +1,417 @@
+"""Manual guidance: the seed's virtual tool (3.7)–(3.8) as the reference of a 6-D TCP task.
+
+Per axis i of the TCP twist v = [v_x, v_y, v_z, ω_x, ω_y, ω_z] (world coordinates,
+[m/s; rad/s]) and of the operator's wrench w = [f; τ] (world coordinates, [N; N·m],
+torque about the TCP), with thresholds t = [t_f]*3 + [t_τ]*3:
+
+    |w_i| > t_i :  v_i,t = (K1_i (w_i ∓ t_i) − K2_i v_i,t−1) Δt + v_i,t−1     (pushed)
+    otherwise   :  v_i,t = −K3_i v_i,t−1 Δt + v_i,t−1                           (free)
+
+(∓: the threshold is taken off towards zero, i.e. K1·deadband(w, t).) K1 [m/s² per N] maps
+force to acceleration, K2 and K3 [1/s] are the damping with and without a push: a constant
+push w_i > t_i settles at v_i = (K1_i/K2_i)(w_i − t_i), i.e. K1/K2 = 25 mm/s per newton
+above the threshold with the seed's K1 0.05, K2 2 (Lwa4p experiments, §3.3).
+
+Choices of this implementation (the seed leaves them open):
+
+* **v_t−1 is what was commanded**, J(q_t−1) q̇_t−1 (:meth:`FrameTask.commanded_twist` of
+  last cycle's command), not last cycle's reference: when a limit clips the command (TCP
+  speed cap, joint velocity / acceleration limits, a singularity) the law integrates from
+  the clipped value and does not wind up (SPEC §3). Per axis it is clipped to the interval
+  between 0 and last cycle's reference (:meth:`VirtualTool.integration_start`): motion the
+  QP adds *beyond* the reference (its posture / damping regularisation, a few µm/s) is not
+  fed back, else the free branch would amplify it into a creep of ~1/(K3 Δt) times that.
+* **Torque about the TCP.** The pipeline gives the torque about the sensor origin; the
+  operator pushes the ball/handle at the TCP, so ``torque_about="tcp"`` (default) takes
+  τ_tcp = τ_sensor − (p_tcp − p_sensor) × f: a pure push translates, a pure twist of the
+  handle rotates about the tip (Fig. 5.7), instead of every push also tilting the tool by
+  the 0.13 m lever arm. ``"sensor"`` keeps the seed's literal (3.6) torque.
+* **Raw compensated wrench** (``use_lowpass=False``): the law is itself a first-order
+  low-pass (time constant 1/K2 = 0.5 s; the seed notes the velocity is a filtered version
+  of the force), and the sensor noise (~0.1 N) is far inside the 2 N threshold; the
+  pipeline's (4.1) filter would only add lag — to the start of a push and to the moment the
+  hand lets go. ``use_lowpass=True`` uses ``f_world_low`` / ``tau_world_low``.
+* **Tare**: for the first ``tare_s`` seconds (handle untouched, no motion) the compensated
+  wrench is averaged in the sensor frame and subtracted afterwards (the sensor's offset,
+  whatever the config's identified offset leaves; like zeroing the sensor before guiding).
+* **Enabling input and the stop floor**: motion only while :class:`EnablingInput` is
+  held. Released → every axis takes the free branch whatever the force, and a constant
+  deceleration ``stop_decel`` [m/s², rad/s²] is taken off |v_i| after the K3 decay
+  (clamped at zero). The seed's K3 decay alone is exponential, e^{−K3 t}: from the
+  250 mm/s cap it needs ln(250)/8 = 0.69 s to fall under 1 mm/s and never reaches zero;
+  with the floor a_s the axis stops completely after t = ln(1 + K3 v0/a_s)/K3 = 0.20 s
+  from 250 mm/s with a_s = 0.5 m/s² (plus the servo's lag). While the input is held, a
+  hand-free axis decays with K3 alone, as in the seed (the floor would swallow the small
+  tremor-driven steps of precision positioning). The QP's joint acceleration limits bound
+  the deceleration; the law then integrates from the clipped command.
+* **Singularities**: the QP's regularisation (SPEC §2.2) plus a damping task whose weight
+  rises as the smallest singular value σ of the TCP Jacobian falls below ``singular_eps``
+  (λ² = λ_max² (1 − (σ/ε)²), variable damped least squares): the robot is guided through
+  a wrist singularity smoothly instead of spinning the wrist at its joint speed limit, and
+  the task is undamped (exact speed gain) elsewhere. Joint speed limits stay hard bounds.
+* **Precision mode**: K1 multiplied by ``precision_factor`` (default 0.1, the seed's
+  "lower K1", Fig. 3.6): 2.5 mm/s per newton above the threshold.
+
+The TCP linear speed is capped (hard QP constraint, :class:`TcpSpeedLimit`) at
+``tcp_speed`` = 0.25 m/s while guiding (ISO 10218-1 hand guiding, SPEC §2.9).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..qp import DampingTask, FrameTask, TcpSpeedLimit
+from ..robot_model import RobotModel
+from ..runtime import CycleContext, Skill, SkillError, SkillStatus
+from ..wrench import cross
+
+TCP_SPEED_GUIDING = 0.25        # [m/s] hand-guiding speed cap (ISO 10218-1)
+
+
+def _vec6(name: str, value, lin=None) -> np.ndarray:
+    """Scalar, 2 values (linear, angular), 3-vector (both parts) or 6-vector → 6-vector."""
+    a = np.asarray(value, dtype=float).reshape(-1)
+    if a.size == 1:
+        out = np.full(6, a[0])
+    elif a.size == 2:
+        out = np.repeat(a, 3)
+    elif a.size == 3:
+        out = np.concatenate((a, a))
+    elif a.size == 6:
+        out = a.copy()
+    else:
+        raise ValueError(f"{name}: expected 1, 2, 3 or 6 values, got {a.size}")
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{name}: must be finite, got {value}")
+    return out
+
+
+@dataclass
+class EnablingInput:
+    """The enabling (dead-man) device: motion only while ``held`` (SPEC §2.9).
+
+    A real one is wired to the robot controller's safety inputs; here it is an object the
+    operator (or a UI, or a simulated operator) sets and the guide skill reads each cycle.
+    """
+
+    held: bool = False
+
+    def press(self) -> None:
+        self.held = True
+
+    def release(self) -> None:
+        self.held = False
+
+
+class VirtualTool:
+    """The virtual tool law (3.7)–(3.8), per axis of [v; ω] (see the module docstring).
+
+    Args (each a scalar, a (linear, angular) pair, a 3-vector used for both parts or a
+    6-vector):
+        k1: [m/s² per N] / [rad/s² per N·m] gain from the push to acceleration.
+        k2: [1/s] damping while pushed.
+        k3: [1/s] damping when not pushed (released): K3 ≫ K2 stops fast.
+        t_f: [N] force threshold; t_tau: [N·m] torque threshold.
+        stop_decel: [m/s², rad/s²] constant deceleration added to the K3 decay when the
+            enabling input is released.
+    """
+
+    def __init__(self, k1=0.05, k2=2.0, k3=8.0, t_f=2.0, t_tau=0.65, stop_decel=(0.5, 1.0)):
+        self.k1 = _vec6("k1", k1)
+        self.k2 = _vec6("k2", k2)
+        self.k3 = _vec6("k3", k3)
+        tf = np.asarray(t_f, dtype=float).reshape(-1)
+        tt = np.asarray(t_tau, dtype=float).reshape(-1)
+        if tf.size not in (1, 3) or tt.size not in (1, 3):
+            raise ValueError("t_f and t_tau: expected 1 or 3 values each")
+        self.threshold = np.concatenate((np.broadcast_to(tf, (3,)), np.broadcast_to(tt, (3,))))
+        self.stop_decel = _vec6("stop_decel", stop_decel)
+        for name in ("k1", "k2", "k3", "threshold", "stop_decel"):
+            v = getattr(self, name)
+            if np.any(v < 0) or not np.all(np.isfinite(v)):
+                raise ValueError(f"VirtualTool: {name} must be finite and >= 0, got {v}")
+        if np.any(self.k1 <= 0):
+            raise ValueError(f"VirtualTool: k1 must be > 0, got {self.k1}")
+
+    def steady_gain(self) -> np.ndarray:
+        """K1/K2 per axis: steady speed per unit of push above the threshold
+        ([m/s per N] linear, [rad/s per N·m] angular)."""
+        with np.errstate(divide="ignore"):
+            return self.k1 / self.k2
+
+    def check_period(self, dt: float) -> None:
+        """The explicit Euler steps must not overshoot: K2·Δt < 1 and K3·Δt < 1."""
+        for name in ("k2", "k3"):
+            kdt = getattr(self, name) * dt
+            if np.any(kdt >= 1.0):
+                raise ValueError(f"VirtualTool: {name}·dt = {kdt.max():.3g} >= 1 at dt = {dt} s "
+                                 f"(the discrete law would overshoot); lower {name}")
+
+    def pushed(self, wrench: np.ndarray) -> np.ndarray:
+        """Axes whose push exceeds its threshold (bool 6-vector)."""
+        return np.abs(wrench) > self.threshold
+
+    def step(self, wrench: np.ndarray, v_prev: np.ndarray, dt: float, enabled: bool = True,
+             k1_scale: float = 1.0) -> np.ndarray:
+        """One cycle of (3.7)–(3.8): v_t [m/s; rad/s] from the push ``wrench`` [N; N·m] and
+        v_t−1 = ``v_prev``. Not ``enabled`` → every axis takes the free branch and the stop
+        floor ``stop_decel`` applies."""
+        w = np.asarray(wrench, dtype=float)
+        v_prev = np.asarray(v_prev, dtype=float)
+        v_free = v_prev - self.k3 * v_prev * dt                                      # (3.8)
+        if not enabled:
+            return np.sign(v_free) * np.maximum(np.abs(v_free) - self.stop_decel * dt, 0.0)
+        pushed = self.pushed(w)
+        excess = np.sign(w) * np.maximum(np.abs(w) - self.threshold, 0.0)   # w ∓ t
+        v_push = (k1_scale * self.k1 * excess - self.k2 * v_prev) * dt + v_prev      # (3.7)
+        return np.where(pushed, v_push, v_free)
+
+    @staticmethod
+    def integration_start(v_commanded: np.ndarray, v_reference: np.ndarray) -> np.ndarray:
+        """v_t−1 for the next step: last cycle's commanded twist, clipped per axis to the
+        interval between 0 and last cycle's reference. A limit that cut the command short
+        is followed (no wind-up); motion the QP added beyond the reference (its posture /
+        damping regularisation) is not integrated into the operator's velocity."""
+        lo = np.minimum(v_reference, 0.0)
+        hi = np.maximum(v_reference, 0.0)
+        return np.minimum(np.maximum(v_commanded, lo), hi)
+
+    def __repr__(self) -> str:
+        def s(v):
+            return v[0] if np.all(v == v[0]) else v.tolist()
+        return (f"VirtualTool(k1={s(self.k1[:3])}/{s(self.k1[3:])}, k2={s(self.k2)}, "
+                f"k3={s(self.k3)}, t_f={s(self.threshold[:3])} N, "
+                f"t_tau={s(self.threshold[3:])} N·m, stop_decel={s(self.stop_decel)})")
+
+
+@dataclass
+class SavedPose:
+    """A pose the operator saved while guiding (the controller's view: measured q)."""
+
+    index: int
+    label: str
+    t: float                        # [s] skill time of the cycle it was taken from
+    q: np.ndarray                   # [rad] measured joint positions
+    T_world_tcp: np.ndarray         # 4×4 TCP pose, world frame, FK of q
+
+    @property
+    def p_world(self) -> np.ndarray:
+        """[m] TCP position, world frame."""
+        return self.T_world_tcp[:3, 3]
+
+    def as_dict(self) -> dict:
+        return {"index": self.index, "label": self.label, "t": self.t,
+                "q": self.q.tolist(), "T_world_tcp": self.T_world_tcp.tolist()}
+
+
+@dataclass
+class GuideTrace:
+    """Per-cycle record of the guide skill (for plots and figures)."""
+
+    t: list = field(default_factory=list)            # [s]
+    wrench: list = field(default_factory=list)       # [N; N·m] push used by the law (world)
+    v_ref: list = field(default_factory=list)        # [m/s; rad/s] reference set this cycle
+    v_cmd: list = field(default_factory=list)        # [m/s; rad/s] commanded last cycle
+    enabled: list = field(default_factory=list)      # enabling input held (and tare over)
+    precision: list = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) for k, v in self.__dict__.items()}
+
+
+class GuideSkill(Skill):
+    """Hand guiding with the virtual tool law on a 6-D TCP velocity task (world coords).
+
+    Args:
+        enabling: the enabling input read each cycle (default: a fresh, released one).
+        law: the :class:`VirtualTool` (default: the seed's gains).
+        precision: start in precision mode (K1 × ``precision_factor``).
+        tcp_speed: [m/s] hard TCP speed cap while guiding (≤ 0.25 m/s).
+        torque_about: ``"tcp"`` (default) or ``"sensor"``: reference point of the torque.
+        use_lowpass: use the pipeline's low-passed wrench (4.1) instead of the raw one.
+        weight: weight of the guide task (≫ the runtime's posture weight, so the posture
+            term does not bias the guided motion).
+        tare_s: [s] averaging time of the initial tare (0: no tare).
+        duration: [s] stop (DONE) after this time; None: run until :meth:`finish`.
+
+    While running, :meth:`save_pose` stores the current pose (the "save" button).
+    """
+
+    name = "guide"
+
+    def __init__(self, enabling: EnablingInput | None = None, law: VirtualTool | None = None,
+                 precision: bool = False, precision_factor: float = 0.1,
+                 tcp_speed: float = TCP_SPEED_GUIDING, torque_about: str = "tcp",
+                 use_lowpass: bool = False, weight: float = 10.0, tare_s: float = 0.2,
+                 singular_eps: float = 0.04, singular_damping: float = 0.03,
+                 duration: float | None = None):
+        if torque_about not in ("tcp", "sensor"):
+            raise ValueError(f"GuideSkill: torque_about must be 'tcp' or 'sensor', "
+                             f"got {torque_about!r}")
+        if not 0.0 < precision_factor <= 1.0:
+            raise ValueError(f"GuideSkill: precision_factor must be in (0, 1], "
+                             f"got {precision_factor}")
+        if not 0.0 < tcp_speed <= TCP_SPEED_GUIDING:
+            raise ValueError(f"GuideSkill: tcp_speed must be in (0, {TCP_SPEED_GUIDING}] m/s "
+                             f"while hand guiding, got {tcp_speed}")
+        if singular_eps < 0 or singular_damping < 0:
+            raise ValueError("GuideSkill: singular_eps and singular_damping must be >= 0")
+        if tare_s < 0:
+            raise ValueError(f"GuideSkill: tare_s must be >= 0, got {tare_s}")
+        self.enabling = enabling if enabling is not None else EnablingInput()
+        self.law = law if law is not None else VirtualTool()
+        self.precision = bool(precision)
+        self.precision_factor = float(precision_factor)
+        self.tcp_speed = float(tcp_speed)
+        self.torque_about = torque_about
+        self.use_lowpass = bool(use_lowpass)
+        self.weight = float(weight)
+        self.tare_s = float(tare_s)
+        self.singular_eps = float(singular_eps)
+        self.singular_damping = float(singular_damping)
+        self.duration = duration
+        self.sigma_min = float("nan")
+        self.trace = GuideTrace()
+        self._saved: list[SavedPose] = []
+        self._finish = False
+        self._k = 0
+        self._last: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.task: FrameTask | None = None
+
+    # ------------------------------------------------------------------ operator API
+    def set_precision(self, on: bool) -> None:
+        """Precision mode on/off (K1 × precision_factor), takes effect next cycle."""
+        self.precision = bool(on)
+
+    def save_pose(self, label: str | None = None) -> SavedPose:
+        """The "save" button: store the pose of the last control cycle (measured q, FK TCP)."""
+        if self._last is None:
+            raise SkillError("save_pose: the guide skill has not run a cycle yet")
+        t, q, T = self._last
+        pose = SavedPose(len(self._saved), label or f"P{len(self._saved) + 1}", t, q.copy(),
+                         T.copy())
+        self._saved.append(pose)
+        return pose
+
+    @property
+    def saved_poses(self) -> list[SavedPose]:
+        """The poses saved so far, in order (a copy of the list)."""
+        return list(self._saved)
+
+    def clear_saved(self) -> None:
+        self._saved.clear()
+
+    def finish(self) -> None:
+        """End guiding: the skill reports DONE next cycle (the runtime then brakes)."""
+        self._finish = True
+
+    @property
+    def k1_scale(self) -> float:
+        return self.precision_factor if self.precision else 1.0
+
+    def steady_gain(self) -> np.ndarray:
+        """Current K1/K2 per axis (precision mode included)."""
+        return self.law.steady_gain() * self.k1_scale
+
+    # ------------------------------------------------------------------ Skill
+    def setup(self, model: RobotModel):
+        self.law.check_period(model.cfg.period)
+        self.task = FrameTask("tcp", weight=self.weight, axes="all", expressed_in="world",
+                              name="guide")
+        self._tcp_id = model.frame_id("tcp")
+        self._sensor_id = model.frame_id("sensor")
+        self.damping = DampingTask(0.0)
+        self.damping.name = "guide_damping"
+        return [self.task, self.damping], [TcpSpeedLimit(self.tcp_speed)]
+
+    def _singularity_damping(self, model: RobotModel) -> None:
+        """Damping near singularities (variable damped least squares): with σ the smallest
+        singular value of the TCP Jacobian, λ² = λ_max² (1 − (σ/ε)²) for σ < ε, else 0
+        (λ relative to the task weight). Far from singularities the task is undamped (the
+        speed gain stays exact); at one, joint speeds stay bounded by the damping as well
+        as by the hard joint limits, instead of the wrist spinning at its limit."""
+        J = model.jacobian_world_aligned(self._tcp_id)
+        sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
+        self.sigma_min = sigma
+        eps = self.singular_eps
+        lam = 0.0
+        if eps > 0 and sigma < eps:
+            lam = self.singular_damping * float(np.sqrt(1.0 - (sigma / eps) ** 2))
+        self.damping.weight = lam * self.weight
+
+    def start(self, ctx: CycleContext) -> None:
+        self._k = 0
+        self._tare_sum = np.zeros(6)
+        self._tare_n = 0
+        self._bias_sensor = np.zeros(6)      # [N; N·m] tare, sensor frame
+        self._tare_done = self.tare_s <= 0.0
+        self._v_ref = np.zeros(6)            # [m/s; rad/s] last reference
+
+    def push_wrench(self, ctx: CycleContext) -> np.ndarray:
+        """The operator's push [f; τ] (world coordinates, [N; N·m]), tare removed, torque
+        about ``torque_about``."""
+        ws = ctx.wrench
+        if self.use_lowpass:
+            f, tau = ws.f_world_low, ws.tau_world_low
+        else:
+            f, tau = ws.f_world, ws.tau_world
+        R_ws = ctx.model.R_world(self._sensor_id)
+        if self._tare_done:
+            f = f - R_ws @ self._bias_sensor[:3]
+            tau = tau - R_ws @ self._bias_sensor[3:]
+        if self.torque_about == "tcp":
+            r = ctx.model.p_world(self._tcp_id) - ctx.model.p_world(self._sensor_id)
+            tau = tau - cross(r, f)              # moment about the TCP
+        return np.concatenate((f, tau))
+
+    def update(self, ctx: CycleContext) -> SkillStatus:
+        model = ctx.model
+        if not self._tare_done:
+            ws = ctx.wrench
+            f = ws.f_world_low if self.use_lowpass else ws.f_world
+            tau = ws.tau_world_low if self.use_lowpass else ws.tau_world
+            R_ws = model.R_world(self._sensor_id)
+            self._tare_sum += np.concatenate((R_ws.T @ f, R_ws.T @ tau))
+            self._tare_n += 1
+            if ctx.t + 0.5 * ctx.dt >= self.tare_s:
+                self._bias_sensor = self._tare_sum / self._tare_n
+                self._tare_done = True
+            w = np.zeros(6)
+            enabled = False
+        else:
+            w = self.push_wrench(ctx)
+            enabled = bool(self.enabling.held)
+        if self._k == 0:        # a motion may be running into this skill: take it over
+            v_cmd = model.jacobian_world_aligned(self._tcp_id) @ ctx.dq_prev
+            v_prev = v_cmd
+        else:                   # J(q_t−1) q̇_t−1, clipped towards last reference
+            v_cmd = self.task.commanded_twist(ctx.dq_prev)
+            v_prev = self.law.integration_start(v_cmd, self._v_ref)
+        v = self.law.step(w, v_prev, ctx.dt, enabled=enabled, k1_scale=self.k1_scale)
+        self._v_ref = v
+        self._singularity_damping(model)
+        self.task.set_velocity(v)
+        self._last = (ctx.t, ctx.state.q.copy(), model.T_world(self._tcp_id).copy())
+        tr = self.trace
+        tr.t.append(ctx.t)
+        tr.wrench.append(w)
+        tr.v_ref.append(v)
+        tr.v_cmd.append(v_cmd)
+        tr.enabled.append(enabled)
+        tr.precision.append(self.precision)
+        self._k += 1
+        if self._finish or (self.duration is not None and ctx.t >= self.duration):
+            return SkillStatus.DONE
+        return SkillStatus.RUNNING
+
+    def metrics(self) -> dict:
+        return {"saved_poses": len(self._saved), "precision": self.precision,
+                "cycles_enabled": int(np.sum(self.trace.enabled)) if self.trace.enabled else 0}
+
+    def __repr__(self) -> str:
+        return (f"GuideSkill({self.law!r}, precision={self.precision} "
+                f"(×{self.precision_factor}), tcp_speed={self.tcp_speed} m/s, "
+                f"torque_about={self.torque_about!r}, lowpass={self.use_lowpass}, "
+                f"weight={self.weight}, tare={self.tare_s} s, saved={len(self._saved)})")
