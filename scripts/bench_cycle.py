@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import time
 
 import daqp
@@ -46,6 +47,10 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="ur5")
     ap.add_argument("--repeat", type=int, default=20, help="passes over the recorded run")
+    ap.add_argument("--block", type=int, default=50,
+                    help="consecutive cycles per variant before switching (1 = strict "
+                         "interleave: every cycle starts with caches the others filled)")
+    ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     cfg = load_robot_config(args.robot)
     log = f"/tmp/qp_cobot_bench_{args.robot}.mcap"
@@ -86,22 +91,34 @@ def main():
         return time.perf_counter() - t0
 
     res = {"qp_cobot (daqp)": [], "qp_cobot (proxqp)": [], "bare pinocchio+daqp": []}
+    from qp_cobot.qp._kernels import warm_up
+    warm_up()
     gc.disable()
+    B = max(1, args.block)
     for _ in range(args.repeat):
-        for q, dq in zip(Q, DQ):
-            res["qp_cobot (daqp)"].append(ours(model_d, frame_d, ctl_d, pipe_d, q, dq))
-            res["qp_cobot (proxqp)"].append(ours(model_p, frame_p, ctl_p, pipe_p, q, dq))
-            res["bare pinocchio+daqp"].append(bare(q, dq))
+        for k in range(0, len(Q), B):
+            chunk = list(zip(Q[k:k + B], DQ[k:k + B]))
+            for q, dq in chunk:
+                res["qp_cobot (daqp)"].append(ours(model_d, frame_d, ctl_d, pipe_d, q, dq))
+            for q, dq in chunk:
+                res["qp_cobot (proxqp)"].append(ours(model_p, frame_p, ctl_p, pipe_p, q, dq))
+            for q, dq in chunk:
+                res["bare pinocchio+daqp"].append(bare(q, dq))
     gc.enable()
     floor = np.median(res["bare pinocchio+daqp"])
     print(f"controller cycle, {cfg.name}: 3 tasks + joint pos/vel/acc + TCP cap + wall, "
-          f"{len(Q)} recorded states x {args.repeat}")
+          f"{len(Q)} recorded states x {args.repeat}, blocks of {B} cycles")
     print(f"{'':24s}{'median':>9s}{'p90':>9s}{'p99':>9s}{'max':>9s}   [us]  ratio to floor")
     for name, ts in res.items():
         t = np.asarray(ts) * 1e6
         print(f"{name:24s}{np.median(t):9.1f}{np.percentile(t, 90):9.1f}"
               f"{np.percentile(t, 99):9.1f}{t.max():9.1f}   {np.median(t) / (floor * 1e6):.2f}")
     print(ctl_d.report())
+    if args.json:
+        out = {name: {"median_us": float(np.median(ts) * 1e6),
+                      "p99_us": float(np.percentile(ts, 99) * 1e6)} for name, ts in res.items()}
+        out["ratio_to_floor"] = float(np.median(res["qp_cobot (daqp)"]) / floor)
+        print(json.dumps(out))
 
 
 if __name__ == "__main__":

@@ -163,12 +163,14 @@ class Controller:
             f.fill(0.0)
             others = enumerate(self.tasks)
         diag = 0.0                                # Σ w² of the J = I tasks
+        generic_f = fused is None                 # f written by the generic loop?
         for i, task in others:
             if task.zero_reference:              # damping: λ² on the diagonal only
                 w = task.weight
                 diag = diag + w * w
                 jac[i] = None
                 continue
+            generic_f = True
             J, v = task.compute(model, dq_prev, dt)
             task.reference = v
             if task.diagonal:
@@ -205,7 +207,7 @@ class Controller:
             if not lim.is_cap:
                 rows.append(lim.rows(model, q, dq_prev, dt))
         A, rlo, rhi = self._stack(rows)
-        if not math.isfinite(f @ f):
+        if generic_f and not math.isfinite(f @ f):      # (the fused kernel checks its own)
             raise QPError("non-finite task data (NaN in a reference or the joint state?)")
         dq = self.solver.solve(H, f, lo, hi, A, rlo, rhi)
         solves = 1
