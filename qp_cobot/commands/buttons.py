@@ -19,6 +19,8 @@ import json
 import sys
 from pathlib import Path
 
+from ..config import TASKS_DIR
+
 
 def _progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
@@ -60,7 +62,7 @@ def cmd_buttons(args) -> int:
         run = run_buttons(args.robot, teach=not args.no_teach, buttons=buttons,
                           seed=args.seed, params=params, program=args.program,
                           save_to=None if args.program else
-                          out / f"program_buttons_{args.robot}.json",
+                          Path(args.save or TASKS_DIR / "taught" / f"buttons_{args.robot}.json"),
                           solver=args.solver, progress=_progress)
     except (ProgramError, PressError, ValueError, KeyError) as exc:
         print(f"qp-cobot buttons: {exc}", file=sys.stderr)
@@ -98,5 +100,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="folder for the program and the reports (default runs/buttons_R)")
     p.add_argument("--plot", default=None, metavar="DIR", help="write one PNG per button")
+    p.add_argument("--save", default=None, metavar="FILE",
+                   help="where to save the taught program (default tasks/taught/buttons_R.json)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON (last line)")
     p.set_defaults(func=cmd_buttons)
