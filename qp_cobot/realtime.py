@@ -158,7 +158,7 @@ class PlanningWorker:
             job, fn, args, kwargs = item
             try:
                 self._done.put((job, fn(*args, **kwargs)))
-            except Exception as exc:  # handed to the control loop, which decides
+            except Exception as exc:  # noqa: BLE001 (handed to the control loop, which decides)
                 self._done.put((job, exc))
 
     def close(self, timeout: float = 1.0) -> None:
@@ -170,7 +170,7 @@ def measure_loop(period: float, duration: float, work=None, spin_s: float = 0.00
                  freeze_gc: bool = True) -> TimingStats:
     """Run an idle (or ``work()``-doing) loop at ``period`` for ``duration`` [s]."""
     timer = PeriodicTimer(period, spin_s=spin_s)
-    n = int(round(duration / period))
+    n = round(duration / period)
     if freeze_gc:
         gc.collect()
         gc.freeze()

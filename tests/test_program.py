@@ -227,7 +227,7 @@ def test_crash_mid_write_keeps_old_file(tmp_path, ur5):
             def write(self, text):
                 self.fh.write(text[: len(text) // 2]); self.fh.flush()
                 os._exit(17)          # killed mid-write
-        prog.os.fdopen = lambda fd, *a, **k: Half(real_fdopen(fd, *a, **k))
+        os.fdopen = lambda fd, *a, **k: Half(real_fdopen(fd, *a, **k))
         prog.save_program(p, {str(path)!r})
     """)
     r = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True,

@@ -27,17 +27,15 @@ written.
 from __future__ import annotations
 
 import json
-import os
 import re
-import stat
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..config import ConfigError, load_robot_config
+from ..fileio import atomic_write_text
 
 #: Issue 3 acceptance figures (20 random static poses, sensor noise 0.1 N).
 RESIDUAL_N_MAX = 0.3      # [N]
@@ -274,31 +272,18 @@ def write_tool_section(config_path: Path | str, ident, comment: str | None = Non
     values = {"mass": ident.mass, "com_in_sensor": ident.com_in_sensor,
               "force_offset": ident.force_offset, "torque_offset": ident.torque_offset}
     new_text = update_tool_block(path.read_text(), values, comment)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".yaml")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(new_text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, stat.S_IMODE(os.stat(path).st_mode))
-        check = load_robot_config(tmp)      # the edited file must load and hold the values
+
+    def check(tmp: Path) -> None:           # the edited file must load and hold the values
+        loaded = load_robot_config(tmp)
         for key, want, tol in (("mass", ident.mass, 1e-4),
                                ("com_in_sensor", ident.com_in_sensor, 1e-5),
                                ("force_offset", ident.force_offset, 1e-4),
                                ("torque_offset", ident.torque_offset, 1e-5)):
-            got = getattr(check.tool, key)
+            got = getattr(loaded.tool, key)
             if not np.allclose(got, want, atol=tol):
                 raise ConfigError(tmp, f"tool.{key}", f"edit did not take: {got} != {want}")
-        os.replace(tmp, path)
-        tmp = None
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
+
+    atomic_write_text(path, new_text, check=check)
     return path
 
 

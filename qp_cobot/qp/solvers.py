@@ -75,7 +75,7 @@ class DaqpSolver(QPSolver):
         sense = self._sense.get(len(bu))
         if sense is None:
             sense = self._sense[len(bu)] = np.zeros(len(bu), dtype=np.int32)
-        x, _, exitflag, info = self._solve(H, f, A, bu, bl, sense, primal_tol=self._primal_tol)
+        x, _, exitflag, _info = self._solve(H, f, A, bu, bl, sense, primal_tol=self._primal_tol)
         if exitflag < 1:
             if exitflag == -1:
                 raise InfeasibleQP("DAQP: the QP is infeasible", exitflag)
