@@ -67,6 +67,19 @@ class Backend(ABC):
         q_target = q_target_prev + dq·dt [rad]. A velocity-interface robot uses dq, a
         position-streaming robot uses q_target."""
 
+    def validate_command(self, dq, q_target) -> tuple[np.ndarray, np.ndarray]:
+        """(dq, q_target) as float arrays of the robot's joint count; raises
+        :class:`BackendError` for a wrong shape or a non-finite value (never sent)."""
+        n = self.cfg.nq
+        dq = np.asarray(dq, dtype=float).reshape(-1)
+        qt = np.asarray(q_target, dtype=float).reshape(-1)
+        if dq.shape != (n,) or qt.shape != (n,):
+            raise BackendError(f"command must have {n} joints, got dq {dq.shape}, "
+                               f"q_target {qt.shape}")
+        if not (np.isfinite(dq).all() and np.isfinite(qt).all()):
+            raise BackendError(f"non-finite command rejected: dq={dq}, q_target={qt}")
+        return dq, qt
+
     @abstractmethod
     def sync(self) -> None:
         """Wait for the next control period: lock-step physics in simulation,

@@ -134,14 +134,7 @@ class SimBackend(Backend):
         at the end of the period (the reference is interpolated linearly from the previous
         target over the period's physics steps, like a controller's interpolator).
         A non-finite or mis-shaped command raises :class:`BackendError` and is not applied."""
-        n = self.cfg.nq
-        dq = np.asarray(dq, dtype=float).reshape(-1)
-        qt = np.asarray(q_target, dtype=float).reshape(-1)
-        if dq.shape != (n,) or qt.shape != (n,):
-            raise BackendError(f"command must have {n} joints, got dq {dq.shape}, "
-                               f"q_target {qt.shape}")
-        if not (np.all(np.isfinite(dq)) and np.all(np.isfinite(qt))):
-            raise BackendError(f"non-finite command rejected: dq={dq}, q_target={qt}")
+        dq, qt = self.validate_command(dq, q_target)
         if self._velocity:
             self.data.ctrl[self._act] = dq
         else:

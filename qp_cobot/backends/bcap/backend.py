@@ -250,14 +250,7 @@ class BcapBackend(Backend):
 
     def send(self, dq: np.ndarray, q_target: np.ndarray) -> None:
         """Store this period's position target q_target [rad] (sent by :meth:`sync`)."""
-        n = self.cfg.nq
-        dq = np.asarray(dq, dtype=float).reshape(-1)
-        qt = np.asarray(q_target, dtype=float).reshape(-1)
-        if dq.shape != (n,) or qt.shape != (n,):
-            raise BackendError(f"command must have {n} joints, got dq {dq.shape}, "
-                               f"q_target {qt.shape}")
-        if not (np.isfinite(dq).all() and np.isfinite(qt).all()):
-            raise BackendError(f"non-finite command rejected: dq={dq}, q_target={qt}")
+        dq, qt = self.validate_command(dq, q_target)
         self._q_target = qt.copy()
         self._dq_cmd = dq.copy()
 
