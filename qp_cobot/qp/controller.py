@@ -4,7 +4,10 @@
     subject to lb ≤ q̇ ≤ ub                           (joint position/velocity/acceleration)
                lo ≤ A q̇ ≤ hi                         (TCP speed cap, virtual walls)
 
-i.e. ½ q̇ᵀ H q̇ + fᵀ q̇ with H = 2 Σ J_iᵀW_i²J_i and f = −2 Σ J_iᵀW_i² v_i.
+i.e. ½ q̇ᵀ H q̇ + fᵀ q̇ with H = Σ J_iᵀW_i²J_i and f = −Σ J_iᵀW_i² v_i (half the cost:
+the same minimiser). Joint limits are box bounds; general rows only for walls and, lazily,
+TCP speed caps. The standard frame + posture pair is assembled by one compiled kernel
+(:func:`_kernels.frame_posture_normal`); any other task goes through the per-task loop.
 """
 
 from __future__ import annotations
