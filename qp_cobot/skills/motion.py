@@ -6,6 +6,8 @@ twists are [v; ω] of the TCP origin in world coordinates.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..qp import FrameTask, PostureTask
@@ -145,10 +147,11 @@ class CirclePath:
     def sample(self, t: float):
         s, ds, _ = self.profile.sample(t)
         th = s[0] / self.r
+        c, sn = math.cos(th), math.sin(th)
         T = self.T0.copy()
-        T[:3, 3] = self.center + self.r * (np.cos(th) * self.u + np.sin(th) * self.w)
+        T[:3, 3] = self.center + self.r * c * self.u + self.r * sn * self.w
         twist = np.zeros(6)
-        twist[:3] = ds[0] * (-np.sin(th) * self.u + np.cos(th) * self.w)
+        twist[:3] = (ds[0] * c) * self.w - (ds[0] * sn) * self.u
         return T, twist
 
 
