@@ -1,0 +1,57 @@
+"""``qp-cobot learn tasks/<program> --robot R``: the haptic-learning job of a program in
+simulation (seed chapter 4): demonstration (box, if the program has no support points) →
+exploration → fit → adaptation → reproduction, the program saved atomically after every
+phase.
+
+Progress on stderr; a summary table; with ``--json`` one JSON object as the last stdout line
+(``phases``, ``explore_force_rms_n``, ``explore_min_force_n``, ``repro_force_rms_n``,
+``repro_force_max_err_n``, ``repro_pos_err_max_mm``, ``repro_speedup``,
+``contour_err_max_mm``, ``baseline_contour_err_max_mm`` (door), ``sim_s``, ``wall_s``; on
+failure ``error`` and the phases completed). ``--plot DIR``: Figs. 4.14–4.17-style PNGs.
+Exit code 0 on success, 2 on bad input / a failed phase.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def cmd_learn(args) -> int:
+    from ..program import ProgramError
+    from ..runtime import SkillError
+    from ..scenarios.haptic import PhaseError, _jsonable_deep, run_learn, summary_table
+    from ..trajectory import TrajectoryError
+
+    try:
+        fig = run_learn(args.program, args.robot, stiffness=args.stiffness,
+                        plot_dir=args.plot, on_infeasible=args.on_infeasible,
+                        seed=args.seed)
+    except (ProgramError, PhaseError, SkillError, TrajectoryError, ValueError,
+            KeyError) as exc:
+        msg = f"{type(exc).__name__}: {exc}"
+        print(f"qp-cobot learn: error: {msg}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"error": msg, "program": str(args.program)}))
+        return 2
+    print(summary_table({k: v for k, v in fig.items() if k not in ("plots",)}))
+    for p in fig.get("plots", []):
+        print(f"qp-cobot learn:   plot: {p}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(_jsonable_deep(fig)))
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("learn", help="haptic learning of a program (simulation)",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("program", help="program file, e.g. tasks/box.json (box or door)")
+    p.add_argument("--robot", default="ur5", help="robot name or config path")
+    p.add_argument("--json", action="store_true", help="JSON figures as the last line")
+    p.add_argument("--stiffness", type=float, default=None,
+                   help="work-piece contact stiffness [N/m] (default 20000)")
+    p.add_argument("--plot", default=None, metavar="DIR", help="write PNG plots here")
+    p.add_argument("--on-infeasible", choices=("refuse", "stretch"), default="refuse",
+                   help="a segment Time below the fastest feasible: refuse or stretch")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_learn)

@@ -1,0 +1,621 @@
+"""Haptic learning jobs in simulation (seed chapter 4): adaptation and reproduction phases,
+their evaluation against the ground truth, plots like Figs. 4.14–4.17, and the whole job
+(demonstration → exploration → fit → adaptation → reproduction) for ``qp-cobot learn``.
+
+Evaluation only (never seen by the controller): the true normal contact force between
+tool ball and work-piece (:meth:`SimBackend.truth_contact_force`, read once per control
+cycle, a 3-sample median against isolated zero readings of the simulator's contact list),
+the true TCP pose, and the work-piece's true contour (door).
+
+Figures (all in the ``path`` phase of reproduction):
+* ``repro_force_rms_n`` / ``repro_force_max_err_n`` [N]: RMS / max of |F_true − F_des|,
+  the max excluding 0.5 s around each step of the work-piece (``step_s``) and each segment
+  boundary (the profile stops there); the filtered sensor force beside it
+  (``repro_sensor_force_rms_n``);
+* ``repro_pos_err_max_mm``: max distance of the TCP (true pose) from the fitted spline
+  point p(s) in the tangent plane (lateral, y_task) and along the normal (z_task),
+  reported separately (``..._lateral_...``, ``..._normal_...``); the max is the larger;
+* ``repro_speedup``: mean reproduction path speed (length / Σ Time) / exploration speed;
+* ``contour_err_max_mm``: max distance of the reproduced TCP path from the true contour
+  (door; the plate job's synthetic contour), ``baseline_contour_err_max_mm`` the same
+  for the straight-line path between the support points.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..config import TASKS_DIR, load_robot_config
+from ..robot_model import RobotModel
+from ..runtime import Runtime
+from ..sim.backend import SimBackend
+from ..skills.adapt import (
+    AdaptPath,
+    ContactParams,
+    HookedSkill,
+    LateralOperator,
+    SplinePath,
+    path_segments,
+    task_frame,
+)
+from ..skills.reproduce import ReproducePath, check_feasibility
+
+SCENES = TASKS_DIR / "scenes"
+EXPLORE_SPEED = 0.005       # [m/s] exploration forward speed (issue 6)
+
+
+def _progress(msg: str) -> None:
+    print(f"qp-cobot learn: {msg}", file=sys.stderr, flush=True)
+
+
+class PhaseError(RuntimeError):
+    """A phase of the job failed (the robot was stopped; completed phases are saved)."""
+
+
+# --------------------------------------------------------------------------- recorders
+
+
+class TruthRecorder:
+    """Per-cycle ground truth while ``skill`` is in its path phase."""
+
+    def __init__(self, backend: SimBackend, skill, contact_body: str):
+        self.backend, self.skill, self.body = backend, skill, contact_body
+        self.f, self.p, self.t = [], [], []
+
+    def __call__(self, ctx):
+        if self.skill.phase == "path":
+            self.t.append(ctx.t)
+            self.f.append(self.backend.truth_contact_force(self.body))
+            self.p.append(self.backend.truth_tcp_pose()[:3, 3].copy())
+
+    def arrays(self):
+        f = np.asarray(self.f, float)
+        if f.size >= 3:     # isolated zero readings (ncon = 0 for one step): 3-sample median
+            fm = np.concatenate(([f[0]], np.median(np.stack((f[:-2], f[1:-1], f[2:])), 0),
+                                 [f[-1]]))
+        else:
+            fm = f
+        return {"t": np.asarray(self.t), "f_true": fm, "f_true_raw": f,
+                "p_true": np.asarray(self.p).reshape(-1, 3)}
+
+
+def _contour_dist(P: np.ndarray, contour: np.ndarray) -> np.ndarray:
+    """[m] distance of each point of P (N,3) from the polyline ``contour`` (M,3)."""
+    a, b = contour[:-1], contour[1:]
+    ab = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    out = np.empty(len(P))
+    for k, p in enumerate(P):
+        u = np.clip(np.einsum("ij,ij->i", p - a, ab) / L2, 0.0, 1.0)
+        d = a + u[:, None] * ab - p
+        out[k] = math.sqrt(float(np.min(np.einsum("ij,ij->i", d, d))))
+    return out
+
+
+# --------------------------------------------------------------------------- phases
+
+
+@dataclass
+class PhaseResult:
+    name: str
+    skill: object
+    run: object
+    truth: dict
+    path_out: object = None          # re-fitted path (adaptation)
+    figures: dict = field(default_factory=dict)
+
+
+def run_adaptation(rt: Runtime, backend: SimBackend, path, forces, contact_body: str,
+                   contour=None, speed: float = 0.008, pushback=(),
+                   params: ContactParams | None = None, max_time: float = 200.0) -> PhaseResult:
+    """One shared-adaptation pass with the simulated operator pushing towards ``contour``
+    (None: no lateral push); re-fit at the end."""
+    sk = AdaptPath(path, speed=speed, params=params, forces=forces)
+    op = LateralOperator(backend, sk, contour=contour, pushback=pushback)
+    tr = TruthRecorder(backend, sk, contact_body)
+    res = rt.run(HookedSkill(sk, op, tr), max_time=max_time)
+    backend.clear_wrench()
+    if res.status != "done":
+        raise PhaseError(f"adaptation stopped in phase {sk.phase!r}: {res.reason}")
+    new = sk.refit()
+    truth = tr.arrays()
+    fig = sk.metrics()
+    fig.update(_force_figures(truth, sk, []))
+    fig["refit_residual_rms_mm"] = float(new.residual_rms_mm)
+    return PhaseResult("adaptation", sk, res, truth, new, fig)
+
+
+def run_reproduction(rt: Runtime, backend: SimBackend, model: RobotModel, path, times, forces,
+                     contact_body: str, on_infeasible: str = "refuse", step_s=(),
+                     params: ContactParams | None = None, max_time: float = 200.0
+                     ) -> PhaseResult:
+    """Reproduction timed to ``times`` [s] per segment (toppra check first)."""
+    use, fastest = check_feasibility(model, path, backend.read_state().q, list(times),
+                                     on_infeasible=on_infeasible)
+    sk = ReproducePath(path, use, params=params, forces=forces)
+    tr = TruthRecorder(backend, sk, contact_body)
+    res = rt.run(HookedSkill(sk, tr), max_time=max_time)
+    if res.status != "done":
+        raise PhaseError(f"reproduction stopped in phase {sk.phase!r}: {res.reason}")
+    truth = tr.arrays()
+    fig = {"times_s": use, "fastest_feasible_s": fastest}
+    fig.update(_force_figures(truth, sk, list(sk.starts[1:-1]) + list(step_s)))
+    fig.update(_pos_figures(sk, truth))
+    L = float(path.length)
+    fig["repro_mean_speed_mm_s"] = L / sum(use) * 1e3
+    return PhaseResult("reproduction", sk, res, truth, None, fig)
+
+
+def _force_figures(truth: dict, sk, exclude_t) -> dict:
+    a = sk.rec.arrays()
+    n = min(len(truth["f_true"]), len(a["s"]))
+    if n == 0:
+        return {}
+    f_des = np.array([sk.f_des(s) for s in a["s"][:n]])
+    e = truth["f_true"][:n] - f_des
+    t = a["t"][:n] - a["t"][0]
+    keep = np.ones(n, bool)
+    for ts in exclude_t:
+        keep &= np.abs(t - ts) > 0.5
+    keep[: int(0.5 / max(np.median(np.diff(t)) if n > 1 else 1, 1e-3))] = False  # start
+    e_s = -a["f_task"][:n, 2] - f_des
+    return {"force_rms_n": float(np.sqrt(np.mean(e ** 2))),
+            "force_max_err_n": float(np.abs(e[keep]).max() if keep.any() else np.nan),
+            "force_min_n": float(truth["f_true"][:n].min()),
+            "sensor_force_rms_n": float(np.sqrt(np.mean(e_s ** 2))),
+            "truth_zero_readings": int(np.sum(truth["f_true_raw"][:n] < 0.5))}
+
+
+def _pos_figures(sk, truth: dict) -> dict:
+    a = sk.rec.arrays()
+    n = min(len(truth["p_true"]), len(a["p_ref"]))
+    e = truth["p_true"][:n] - a["p_ref"][:n]
+    lat = np.einsum("ni,ni->n", e, a["R_task"][:n, :, 1])
+    nor = np.einsum("ni,ni->n", e, a["R_task"][:n, :, 2])
+    return {"pos_err_lateral_max_mm": float(np.abs(lat).max() * 1e3),
+            "pos_err_normal_max_mm": float(np.abs(nor).max() * 1e3),
+            "pos_err_max_mm": float(max(np.abs(lat).max(), np.abs(nor).max()) * 1e3),
+            "pos_err_along_max_mm": float(np.abs(np.einsum("ni,ni->n", e, a["R_task"][:n, :, 0]))
+                                          .max() * 1e3)}
+
+
+# --------------------------------------------------------------------------- plate job
+
+
+def plate_scene(stiffness: float | None = None) -> Path:
+    """``tasks/scenes/plate.xml``, or a temporary copy with contact stiffness K [N/m]."""
+    src = SCENES / "plate.xml"
+    if stiffness is None:
+        return src
+    if not (math.isfinite(stiffness) and stiffness > 0):
+        raise ValueError(f"stiffness must be a finite number > 0 [N/m], got {stiffness}")
+    damping = 100.0 * math.sqrt(stiffness / 20000.0)      # same damping ratio
+    sag = 2.0 * 9.81 * math.cos(math.radians(3.0)) / stiffness
+    text = (src.read_text()
+            .replace('stiffness="20000" damping="100"',
+                     f'stiffness="{stiffness:.6g}" damping="{damping:.6g}"')
+            .replace('springref="0.00098"', f'springref="{sag:.6g}"'))
+    tmp = Path(tempfile.mkdtemp(prefix="qp_cobot_plate_")) / "plate.xml"
+    tmp.write_text(text)
+    return tmp
+
+
+def plate_support_poses(backend: SimBackend, xy=((0.44, 0.04), (0.50, 0.10), (0.56, 0.13)),
+                        depth_m: float = 0.0009, ball_radius: float = 0.012) -> list:
+    """TCP poses (4×4, world) on the plate at the given (x, y) [m]: ball centre on the
+    normal ``ball_radius − depth`` off the surface, tool axis into the surface, x towards
+    the next point. (Stand-in for taught support points on the plate.)"""
+    Tt = backend.truth_site_pose("plate_top")
+    n, c = Tt[:3, 2], Tt[:3, 3]
+    pts = [np.array([x, y, c[2] - (n[0] * (x - c[0]) + n[1] * (y - c[1])) / n[2]])
+           for x, y in xy]
+    out = []
+    for i, p in enumerate(pts):
+        d = pts[min(i + 1, len(pts) - 1)] - pts[max(i - 1, 0)]
+        z = -n
+        x = d - z * float(d @ z)
+        x /= np.linalg.norm(x)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack((x, np.cross(z, x), z))
+        T[:3, 3] = p + n * (ball_radius - depth_m)
+        out.append(T)
+    return out
+
+
+def plate_contour(path, amplitude_m: float = 0.006, n: int = 400) -> np.ndarray:
+    """Synthetic 'true contour' on the plate: the path bulged sideways by a half sine."""
+    ss = np.linspace(0.0, path.length, n)
+    out = []
+    for s in ss:
+        R = task_frame(path, s)
+        out.append(path.pose(s)[:3, 3] + R[:, 1] * amplitude_m * math.sin(math.pi * s / path.length))
+    return np.array(out)
+
+
+@dataclass
+class JobResult:
+    figures: dict
+    phases: dict
+    data: dict
+
+
+def run_plate_job(robot: str = "ur5", stiffness: float | None = None, times=(5.0, 4.0),
+                  on_infeasible: str = "refuse", adapt_speed: float = 0.008,
+                  contour_mm: float = 6.0, seed: int = 0, pushback=(),
+                  params: ContactParams | None = None) -> JobResult:
+    """Adaptation + reproduction on the tilted plate: the straight path between three
+    support points (stand-in for the fitted exploration) is adapted once towards a
+    synthetic contour bulging ``contour_mm`` sideways, re-fitted, then reproduced."""
+    w0 = time.perf_counter()
+    cfg = load_robot_config(robot)
+    model = RobotModel(cfg)
+    be = SimBackend(cfg, scene_files=[plate_scene(stiffness)], seed=seed)
+    rt = Runtime(be, model=model)
+    Ts = plate_support_poses(be)
+    straight = SplinePath.through(Ts)
+    contour = plate_contour(straight, contour_mm * 1e-3)
+    nseg = len(path_segments(straight))
+    forces = [17.5] * nseg
+    ad = run_adaptation(rt, be, straight, forces, "plate", contour, speed=adapt_speed,
+                        pushback=pushback, params=params)
+    rp = run_reproduction(rt, be, model, ad.path_out, times, forces, "plate",
+                          on_infeasible=on_infeasible, params=params)
+    fig = _job_figures(ad, rp, straight, contour, sum(rp.figures["times_s"]))
+    fig["sim_s"] = ad.run.sim_time_s + rp.run.sim_time_s
+    fig["wall_s"] = time.perf_counter() - w0
+    return JobResult(fig, {"adaptation": ad, "reproduction": rp},
+                     {"straight": straight, "contour": contour})
+
+
+def _job_figures(ad: PhaseResult, rp: PhaseResult, baseline_path, contour, t_sum) -> dict:
+    f = rp.figures
+    out = {"repro_force_rms_n": f["force_rms_n"], "repro_force_max_err_n": f["force_max_err_n"],
+           "repro_force_min_n": f["force_min_n"],
+           "repro_sensor_force_rms_n": f["sensor_force_rms_n"],
+           "repro_pos_err_max_mm": f["pos_err_max_mm"],
+           "repro_pos_err_lateral_max_mm": f["pos_err_lateral_max_mm"],
+           "repro_pos_err_normal_max_mm": f["pos_err_normal_max_mm"],
+           "repro_speedup": f["repro_mean_speed_mm_s"] / (EXPLORE_SPEED * 1e3),
+           "repro_times_s": f["times_s"], "fastest_feasible_s": f["fastest_feasible_s"],
+           "adapt_force_rms_n": ad.figures.get("force_rms_n"),
+           "adapt_lateral_max_mm": ad.figures.get("lateral_max_mm"),
+           "adapt_pause_s": ad.figures.get("pause_time_s"),
+           "refit_residual_rms_mm": ad.figures.get("refit_residual_rms_mm")}
+    if contour is not None:
+        P = rp.truth["p_true"]
+        out["contour_err_max_mm"] = float(_contour_dist(P, contour).max() * 1e3)
+        ss = np.linspace(0, baseline_path.length, 300)
+        B = np.array([baseline_path.pose(s)[:3, 3] for s in ss])
+        out["baseline_contour_err_max_mm"] = float(_contour_dist(B, contour).max() * 1e3)
+    return out
+
+
+# --------------------------------------------------------------------------- plots
+
+
+def plot_job(job: JobResult, out_dir, explored=None, fitted=None) -> list[Path]:
+    """Figs. 4.14–4.17 style: 3-D paths, force per task axis (adaptation, reproduction),
+    position error over time. Returns the written files."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    ad, rp = job.phases["adaptation"], job.phases["reproduction"]
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+
+    def line(P, label, **kw):
+        P = np.asarray(P) * 1e3
+        ax.plot(P[:, 0], P[:, 1], P[:, 2], label=label, **kw)
+
+    if explored is not None:
+        line(explored, "explored", lw=0.8)
+    base = job.data.get("straight") if fitted is None else fitted
+    if base is not None:
+        line([base.pose(s)[:3, 3] for s in np.linspace(0, base.length, 200)],
+             "fitted (before adaptation)", ls="--")
+    line(ad.truth["p_true"], "adapted", lw=1.0)
+    line(rp.truth["p_true"], "reproduced", lw=1.5)
+    if job.data.get("contour") is not None:
+        line(job.data["contour"], "true contour", ls=":", color="k")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_zlabel("z [mm]")
+    ax.view_init(elev=75, azim=-90)
+    ax.legend(fontsize=8)
+    files.append(out / "paths_3d.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    for ph in (ad, rp):
+        a = ph.skill.rec.arrays()
+        t = a["t"] - a["t"][0]
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for k, (c, nm) in enumerate(zip("bgr", "xyz")):
+            ax.plot(t, a["f_task_raw"][:, k], c, lw=0.4, ls="--")
+            ax.plot(t, a["f_task"][:, k], c, lw=1.6, label=f"task {nm} (filtered)")
+        n = min(len(t), len(ph.truth["f_true"]))
+        ax.plot(t[:n], -ph.truth["f_true"][:n], "k", lw=0.8, label="−true normal force")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("force on the tool [N]")
+        ax.set_title(f"{ph.name}: force per task axis (thin dashed: raw)")
+        ax.legend(fontsize=8)
+        files.append(out / f"force_{ph.name}.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+    a = rp.skill.rec.arrays()
+    n = min(len(a["t"]), len(rp.truth["p_true"]))
+    e = rp.truth["p_true"][:n] - a["p_ref"][:n]
+    t = a["t"][:n] - a["t"][0]
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(t, np.einsum("ni,ni->n", e, a["R_task"][:n, :, 1]) * 1e3, label="lateral (y)")
+    ax.plot(t, np.einsum("ni,ni->n", e, a["R_task"][:n, :, 2]) * 1e3, label="normal (z)")
+    ax.plot(t, np.linalg.norm(e, axis=1) * 1e3, "k", lw=0.6, label="|error| (incl. along x)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("position error [mm]")
+    ax.set_title("reproduction: TCP vs fitted spline")
+    ax.legend(fontsize=8)
+    files.append(out / "position_error.png")
+    fig.savefig(files[-1], dpi=110)
+    plt.close(fig)
+    return files
+
+
+def summary_table(fig: dict) -> str:
+    rows = [(k, v) for k, v in fig.items() if isinstance(v, (int, float)) and v is not None]
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{w}}  {v:10.3f}" for k, v in rows)
+
+
+# --------------------------------------------------------------------------- whole job
+
+CONTACT_CAP_N = 40.0        # [N] largest Force a program may ask for
+DEFAULT_REPRO_SPEED = 0.018  # [m/s] mean path speed when a segment has no Time (3.6×)
+
+
+def _save(prog, path, cfg, model, phase: str) -> None:
+    from ..program import save_program
+
+    if path is not None:
+        save_program(prog, path, cfg, model)
+        _progress(f"  saved {path} (phase '{phase}')")
+
+
+def _workpiece(name: str, backend, model, stiffness):
+    """(Workpiece or None, contact body name, true ball-centre contour (M,3) or None)."""
+    from ..sim import workpieces as W
+
+    T0 = model.fk(backend.cfg.home)
+    r = backend.cfg.tool.ball_radius
+    if name == "box":
+        wp = W.place_box(backend, T0, r, stiffness=stiffness)
+        return wp, "box", None
+    if name == "door":
+        wp = W.place_door(backend, T0, r, stiffness=stiffness)
+        # ball-centre contour: the face polyline offset by r into the free space (−y)
+        o = wp.origin_world
+        xy = np.column_stack((wp.xk, wp.hk))
+        d = np.gradient(xy, axis=0)
+        nrm = np.column_stack((d[:, 1], -d[:, 0])) / np.linalg.norm(d, axis=1)[:, None]
+        c = xy + r * nrm
+        z = float(T0[2, 3])
+        return wp, "door", np.column_stack((o[0] + c[:, 0], o[1] + c[:, 1],
+                                            np.full(len(c), z)))
+    raise PhaseError(f"no simulated work-piece for program {name!r} (box, door)")
+
+
+def _scene(name: str, stiffness):
+    from ..sim import workpieces as W
+
+    if name == "box":
+        return W.BOX_SCENE
+    if name == "door":
+        return W.DOOR_SCENE
+    raise PhaseError(f"no simulated work-piece for program {name!r} (box, door)")
+
+
+def check_program(prog) -> list[int]:
+    """The contact run (program segment indices with Force > 0, consecutive); raises
+    :class:`PhaseError` for programs that cannot be learned (bad input, issue 6)."""
+    if len(prog.waypoints) < 2:
+        raise PhaseError(f"program {prog.name!r}: fewer than 2 points "
+                         f"({len(prog.waypoints)})")
+    idx = [i for i, s in enumerate(prog.segments) if s.force_n > 0]
+    if not idx:
+        raise PhaseError(f"program {prog.name!r}: no segment with Force > 0")
+    if idx != list(range(idx[0], idx[-1] + 1)):
+        raise PhaseError(f"program {prog.name!r}: the Force > 0 segments {idx} are not "
+                         f"consecutive (one contact run per program)")
+    for i in idx:
+        s = prog.segments[i]
+        if s.force_n > CONTACT_CAP_N:
+            raise PhaseError(f"segments[{i}].force_n: {s.force_n} N above the contact cap "
+                             f"{CONTACT_CAP_N} N")
+        if s.time_s is not None and not (math.isfinite(s.time_s) and s.time_s > 0):
+            raise PhaseError(f"segments[{i}].time_s: must be a number > 0 [s], "
+                             f"got {s.time_s}")
+    return idx
+
+
+def _explore(rt, backend, wp, prog):
+    from ..fitting import fit_path
+    from ..skills.explore import ExploreSkill
+
+    sk = ExploreSkill(prog, record_truth=lambda: (wp.truth_contact_force(),
+                                                  backend.truth_tcp_pose()[:3, 3].copy()))
+    res = rt.run(sk, max_time=150.0)
+    if res.status != "done" or sk.explored is None:
+        raise PhaseError(f"exploration stopped: {res.reason}")
+    ex = sk.explored
+    tf = np.array([a for a, _ in sk.truth])
+    fd = np.array([prog.segments[i].force_n for i in ex.segment])
+    n = min(len(tf), len(fd))
+    fig = {"explore_force_rms_n": float(np.sqrt(np.mean((tf[:n] - fd[:n]) ** 2))),
+           "explore_min_force_n": float(tf[:n].min()),
+           "explore_sensor_force_rms_n": float(np.sqrt(np.mean(
+               (ex.f_task_filtered[:n, 2] - fd[:n]) ** 2)))}
+    return ex, fit_path(ex), fig, res
+
+
+def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
+              plot_dir=None, on_infeasible: str = "refuse", seed: int = 0,
+              save: bool = True, adapt_speed: float = 0.008) -> dict:
+    """The whole job on a program file (``tasks/<name>.json``; the work-piece is chosen by
+    the program's name: box or door): demonstration (box, if the program has no support
+    points) → exploration → fit → adaptation → reproduction; the program saved atomically
+    after every phase. Returns the figures (see the module docstring)."""
+    from ..fitting import FittedPath
+    from ..program import load_program
+
+    w0 = time.perf_counter()
+    cfg = load_robot_config(robot)
+    model = RobotModel(cfg)
+    program_path = Path(program_path)
+    name = program_path.stem
+    be = SimBackend(cfg, scene_files=[_scene(name, stiffness)], seed=seed)
+    wp, body, contour = _workpiece(name, be, model, stiffness)
+    rt = Runtime(be, model=model)
+    phases, fig = [], {"stiffness_n_per_m": wp.stiffness}
+    ppath = program_path if save else None
+    if program_path.exists():
+        prog = load_program(program_path, cfg, model, force_cap_n=CONTACT_CAP_N)
+    elif name == "box":
+        prog = None
+    else:
+        raise PhaseError(f"{program_path}: no such program (only the box job can be "
+                         f"demonstrated from scratch)")
+    if prog is not None and len(prog.waypoints) < 2 and prog.waypoints:
+        raise PhaseError(f"program {prog.name!r}: fewer than 2 points "
+                         f"({len(prog.waypoints)})")
+    if prog is None or not any(w.kind == "support" for w in prog.waypoints):
+        from .explore import demonstrate
+
+        _progress("demonstration: the operator guides the tool to the support points")
+        prog = demonstrate(rt, be, model, wp, seed)
+        _save(prog, ppath, cfg, model, "demonstration")
+        phases.append("demonstration")
+    idx = check_program(prog)
+    if "fit" not in prog.phases:
+        _progress("exploration at 5 mm/s with force control ...")
+        ex, fitted, f_ex, _ = _explore(rt, be, wp, prog)
+        fig.update(f_ex)
+        prog.phases["exploration"] = ex.to_dict()
+        prog.phases["exploration_figures"] = f_ex
+        phases.append("exploration")
+        prog.phases["fit"] = fitted.to_dict()
+        _save(prog, ppath, cfg, model, "fit")
+        phases.append("fit")
+        _progress(f"  fit: {fitted!r}")
+    else:
+        fitted = FittedPath.from_dict(prog.phases["fit"])
+        fig.update(prog.phases.get("exploration_figures", {}))
+        _progress(f"using the stored fit: {fitted!r}")
+    segs = [int(x[0]) for x in fitted.segments]
+    forces = [prog.segments[i].force_n for i in segs]
+    _progress(f"adaptation at {adapt_speed * 1e3:.0f} mm/s"
+              + (" (operator pushes towards the true contour)" if contour is not None else ""))
+    ad = run_adaptation(rt, be, fitted, forces, body, contour, speed=adapt_speed)
+    prog.phases["adaptation"] = {"path": ad.path_out.to_dict(),
+                                 "figures": _jsonable(ad.figures)}
+    _save(prog, ppath, cfg, model, "adaptation")
+    phases.append("adaptation")
+    lens = [b - a for a, b in path_segments(ad.path_out)]
+    times = [prog.segments[i].time_s if prog.segments[i].time_s is not None
+             else L / DEFAULT_REPRO_SPEED for i, L in zip(segs, lens)]
+    _progress(f"reproduction, segment Times {np.round(times, 2).tolist()} s")
+    rp = run_reproduction(rt, be, model, ad.path_out, times, forces, body,
+                          on_infeasible=on_infeasible, step_s=())
+    job = JobResult({}, {"adaptation": ad, "reproduction": rp},
+                    {"straight": _straight(prog, idx), "contour": contour})
+    f = _job_figures(ad, rp, job.data["straight"], contour, sum(times))
+    fig.update(f)
+    prog.phases["reproduction"] = {"figures": _jsonable(f)}
+    _save(prog, ppath, cfg, model, "reproduction")
+    phases.append("reproduction")
+    fig["phases"] = phases
+    fig["program"] = str(program_path)
+    fig["sim_s"] = be.time
+    fig["wall_s"] = time.perf_counter() - w0
+    if plot_dir is not None:
+        ex = prog.phases.get("exploration")
+        fig["plots"] = [str(p) for p in plot_job(job, plot_dir, explored=None if ex is None
+                                                 else np.asarray(ex["p_world"]),
+                                                 fitted=fitted)]
+    return fig
+
+
+def _straight(prog, idx):
+    """The straight-line path between the support points of the contact run (baseline)."""
+    Ts = [prog.waypoints[i].T_world() for i in range(idx[0], idx[-1] + 2)]
+    return SplinePath.through(Ts)
+
+
+def _jsonable(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, (np.floating, np.integer)):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        if isinstance(v, (int, float, str, bool, list)) or v is None:
+            out[k] = v
+    return out
+
+
+def run_demo(json_out: bool = False, stiffness=None, stiffness_sweep: bool = False,
+             program_path=None, plot_dir=None) -> dict:
+    """The whole box job on UR5 in simulation (for ``qp-cobot demo``): demonstration →
+    exploration → fit → adaptation → reproduction. The learned program goes to
+    ``program_path`` (default: a temporary folder). With ``stiffness_sweep`` the job is
+    re-run at the ends of a 20× stiffness range; ``stiffness_range`` [N/m] lists the
+    stiffnesses at which every figure passed."""
+    tmp = Path(tempfile.mkdtemp(prefix="qp_cobot_demo_"))
+    path = Path(program_path) if program_path else tmp / "box.json"
+    fig = run_learn(path, "ur5", stiffness=stiffness, plot_dir=plot_dir)
+    fig["program"] = str(path)
+    if stiffness_sweep:
+        ok = []
+        for k in (5000.0, 100000.0):
+            _progress(f"stiffness sweep: {k:.0f} N/m")
+            try:
+                f = run_learn(tmp / f"box_{int(k)}" / "box.json", "ur5", stiffness=k)
+                good = (f["repro_force_rms_n"] <= 1.0 and f["repro_pos_err_max_mm"] <= 0.5
+                        and f.get("explore_force_rms_n", 0) <= 1.5)
+            except Exception as exc:  # noqa: BLE001  (a failing end of the range is a result)
+                _progress(f"  {k:.0f} N/m failed: {exc}")
+                good = False
+            if good:
+                ok.append(k)
+            fig[f"sweep_{int(k)}_ok"] = good
+        base = fig.get("stiffness_n_per_m", 20000.0)
+        ks = sorted(set(ok + [base]))
+        fig["stiffness_range"] = [ks[0], ks[-1]]
+    if json_out:
+        import json
+
+        print(json.dumps(_jsonable_deep(fig)))
+    return fig
+
+
+def _jsonable_deep(x):
+    if isinstance(x, dict):
+        return {k: _jsonable_deep(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable_deep(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        x = x.item()
+    if isinstance(x, np.ndarray):
+        return _jsonable_deep(x.tolist())
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
