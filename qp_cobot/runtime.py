@@ -10,6 +10,29 @@ In simulation sync() advances the physics (lock-step, deterministic, as fast as 
 allows); on hardware it waits for the next period. When the QP fails, the skill raises,
 or the input is bad, the loop sends a controlled stop: the previous command scaled down
 within the acceleration limits every cycle until zero — never NaN.
+
+Fault detection (SPEC §2.9, :mod:`qp_cobot.monitor`), each → controlled stop in the cycle it
+is detected, reason on stderr, in the log's ``status`` field and in ``RunResult.reason``:
+F/T dropout (read_wrench raised / returned nothing), NaN, frozen (stale timestamp) and
+spike (:class:`~qp_cobot.monitor.SensorMonitor`), contact force above the cap
+(:class:`~qp_cobot.monitor.ForceCap`), infeasible or failed QP, a skill error, and a cycle
+overrun (work time from the joint-state read to the send > ``overrun_s`` [s]; ``"auto"``:
+the period on realtime backends (what the real-robot CLI paths pass), off in lock-step
+simulation where the physics waits for the controller; default None: off, so that a
+lock-step run on a loaded machine is not stopped by wall-clock hiccups; cycle 0, which
+carries the skill's start-up planning, is not checked). ``RunResult`` reports the cycle
+the stop began (``stop_cycle``), the fault's class (``fault``), ``max_decel_ratio`` and
+``overruns``. A BackendError (link lost) ends the loop at once: there is nobody left to
+send a stop to, the robot's controller must stop on its own (UR: the RTDE watchdog the
+ur-rtde backend always arms; RC8: the slave-mode timeout → normal mode, the arm holds).
+
+``set_enabled(False)`` (from a skill, a callback or another thread) makes the loop bring
+the command to rest within the acceleration limits and then stop commanding (a backend
+with ``hold()``, e.g. b-CAP, leaves its streaming mode so the robot's own freedrive or
+teach pendant can be used); ``set_enabled(True)`` resumes from the measured joints with
+q_target = q and a zero previous command (no jump). While disabled, a skill's optional
+``disabled_update(state)`` is called each period; ``max_time`` counts robot time (a held
+b-CAP robot's clock stands still).
 """
 
 from __future__ import annotations
@@ -23,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from .backends.base import Backend, BackendError, JointState
+from .monitor import CycleOverrun, ForceCap, SensorDropout, SensorMonitor
 from .qp import Controller, DampingTask, PostureTask, QPError, Task, decelerate, standard_limits
 from .qp.limits import Limit
 from .robot_model import RobotModel
@@ -83,6 +107,11 @@ class RunResult:
     nan_commands: int = 0
     log_path: str | None = None
     metrics: dict = field(default_factory=dict)
+    stop_cycle: int | None = None      # cycle in which a fault was detected (stop began)
+    fault: str = ""                    # exception class of that fault ('' = none)
+    max_decel_ratio: float = 0.0       # max_j |Δq̇_j|/(a_max_j·dt) over the stopping cycles
+    overruns: int = 0                  # cycles whose work exceeded overrun_s
+    disabled_cycles: int = 0           # cycles spent disabled (not commanding)
 
 
 class Runtime:
@@ -91,7 +120,10 @@ class Runtime:
     def __init__(self, backend: Backend, model: RobotModel | None = None, solver: str = "daqp",
                  tcp_speed: float | None = None, posture_weight: float = 1e-2,
                  damping: float = 1e-3, log_path: str | Path | None = None,
-                 lowpass_gain: float = 20.0, verbose: bool = False):
+                 lowpass_gain: float = 20.0, verbose: bool = False,
+                 monitor: SensorMonitor | None | str = "default",
+                 force_cap: ForceCap | float | None = 150.0,
+                 overrun_s: float | None | str = None):
         self.backend = backend
         self.cfg = backend.cfg
         self.model = model or RobotModel(self.cfg)
@@ -105,6 +137,33 @@ class Runtime:
         self.dq_cmd = np.zeros(self.cfg.nq)      # [rad/s] last command sent
         self.q_target: np.ndarray | None = None  # [rad] position-interface target
         self.controller: Controller | None = None
+        self.monitor = SensorMonitor.for_robot(self.cfg) if monitor == "default" else monitor
+        self.force_cap = ForceCap(force_cap) if isinstance(force_cap, (int, float)) \
+            else force_cap
+        if overrun_s == "auto":
+            overrun_s = self.backend.period if self.backend.realtime else None
+        self.overrun_s = overrun_s
+        self._enabled = True
+
+    def set_enabled(self, enabled: bool) -> None:
+        """Enable / disable the control loop (see the module docstring)."""
+        self._enabled = bool(enabled)
+
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    def _read_wrench(self, t_state: float):
+        try:
+            sample = self.backend.read_wrench()
+        except Exception as exc:
+            raise SensorDropout(f"F/T dropout: read_wrench failed: "
+                                f"{type(exc).__name__}: {exc}") from exc
+        if self.monitor is not None:
+            return self.monitor.check_sample(sample, t_state)
+        if sample is None:
+            raise SensorDropout("F/T dropout: read_wrench returned nothing")
+        return sample
 
     # ------------------------------------------------------------------ helpers
     def build_controller(self, skill: Skill) -> Controller:
@@ -143,8 +202,23 @@ class Runtime:
         stopping = False
         dq_prev = self.dq_cmd
         t_start = None
+        idle = False            # disabled and at rest: not commanding
+        held = False
+        amax_dt = cfg.a_max * dt
+        k_cur = 0
+
+        def fault(exc: Exception) -> None:
+            nonlocal stopping
+            stopping = True
+            result.status = "stopped"
+            result.reason = f"{type(exc).__name__}: {exc}"
+            result.stop_cycle = k
+            result.fault = type(exc).__name__
+            print(f"qp_cobot: controlled stop at cycle {k}: {result.reason}", file=sys.stderr)
+
         try:
             while True:
+                k_cur = k                            # the cycle a BackendError belongs to
                 state = self.backend.read_state()
                 if t_start is None:
                     t_start = state.t
@@ -152,12 +226,47 @@ class Runtime:
                     raise BackendError("joint state contains NaN/inf")
                 if self.q_target is None:
                     self.q_target = state.q.copy()
+                if idle and self._enabled:          # re-enable: start from the measured q
+                    idle = False
+                    held = False
+                    self.q_target = state.q.copy()
+                    dq_prev = np.zeros(cfg.nq)
+                    print(f"qp_cobot: control loop re-enabled at cycle {k}", file=sys.stderr)
+                if not self._enabled and not stopping and not np.any(dq_prev):
+                    if not idle:
+                        print(f"qp_cobot: control loop disabled at cycle {k} (at rest, not "
+                              "commanding)", file=sys.stderr)
+                    idle = True
+                    result.disabled_cycles += 1
+                    hook = getattr(skill, "disabled_update", None)
+                    if hook is not None:
+                        hook(state)
+                    if hasattr(self.backend, "hold") and not held:
+                        self.backend.hold()
+                        held = True
+                    k += 1
+                    if held or self.backend.realtime:
+                        time.sleep(dt)
+                    else:
+                        self.backend.sync()
+                    if state.t - t_start > max_time:
+                        result.status = "timeout"
+                        result.reason = f"max_time {max_time} s reached (disabled)"
+                        break
+                    continue
                 t0 = time.perf_counter()
                 self.model.update(state.q)
-                if not stopping:
+                if not stopping and not self._enabled:      # disabling: come to rest first
+                    dq = decelerate(dq_prev, cfg.a_max, dt)
+                    wrench = self.pipeline.state
+                elif not stopping:
                     try:
-                        sample = self.backend.read_wrench()
+                        sample = self._read_wrench(state.t)
                         wrench = self.pipeline.process(sample, self.model.R_world("sensor"), dt)
+                        if self.monitor is not None:
+                            self.monitor.check_wrench(wrench)
+                        if self.force_cap is not None:
+                            self.force_cap.check(wrench)
                         ctx = CycleContext(k, state.t - t_start, dt, state, wrench, self.model,
                                            dq_prev, ctl)
                         if k == 0:
@@ -165,16 +274,21 @@ class Runtime:
                         status = skill.update(ctx)
                         if status is SkillStatus.RUNNING:
                             dq = ctl.solve(dq_prev, dt)
+                            work = time.perf_counter() - t0
+                            # cycle 0 carries skill.start's planning and first-solve
+                            # set-up, at rest: not checked
+                            if self.overrun_s is not None and k > 0 and work > self.overrun_s:
+                                result.overruns += 1
+                                raise CycleOverrun(f"cycle overrun: work took "
+                                                   f"{work * 1e3:.1f} ms (max "
+                                                   f"{self.overrun_s * 1e3:.1f} ms)")
                         else:
                             stopping = True
                             result.status = "done" if status is SkillStatus.DONE else "stopped"
                             result.reason = result.reason or f"skill {status.value}"
                             dq = decelerate(dq_prev, cfg.a_max, dt)
-                    except (QPError, SensorFault, SkillError) as exc:
-                        stopping = True
-                        result.status = "stopped"
-                        result.reason = f"{type(exc).__name__}: {exc}"
-                        print(f"qp_cobot: controlled stop: {result.reason}", file=sys.stderr)
+                    except (QPError, SensorFault, SkillError, CycleOverrun) as exc:
+                        fault(exc)
                         dq = decelerate(dq_prev, cfg.a_max, dt)
                         wrench = self.pipeline.state
                 else:
@@ -185,6 +299,9 @@ class Runtime:
                     result.nan_commands += 1
                     dq = decelerate(dq_prev, cfg.a_max, dt)
                 result.limit_violations += self._check_command(dq, dq_prev, dt)
+                if stopping:
+                    result.max_decel_ratio = max(result.max_decel_ratio, float(
+                        np.max(np.abs(dq - dq_prev) / amax_dt)))
                 self.q_target = self.q_target + dq * dt
                 self.backend.send(dq, self.q_target)
                 if log is not None:
@@ -204,9 +321,16 @@ class Runtime:
                     result.status = "timeout"
                     result.reason = f"max_time {max_time} s reached"
         except BackendError as exc:
+            first = result.stop_cycle is None
             result.status = "stopped"
-            result.reason = f"BackendError: {exc}"
-            print(f"qp_cobot: backend failure: {exc}", file=sys.stderr)
+            reason = f"BackendError: {exc}"
+            result.reason = reason if first or not result.reason else \
+                f"{result.reason}; then {reason}"
+            if first:
+                result.stop_cycle = k_cur
+                result.fault = "BackendError"
+            print(f"qp_cobot: backend failure at cycle {k_cur}: {exc} (nothing more can be sent: "
+                  "the robot controller's own watchdog must stop it)", file=sys.stderr)
         finally:
             if own_log is not None:
                 own_log.close()

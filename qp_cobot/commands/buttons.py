@@ -57,13 +57,13 @@ def cmd_buttons(args) -> int:
     how = ("program " + args.program if args.program else
            "poses from the panel drawing" if args.no_teach else "taught by guiding")
     _progress(f"button panel on the simulated {args.robot} ({how}, cap {args.cap} N, "
-              f"seed {args.seed}) ...")
+              f"seed {args.seed}, backend {args.backend}) ...")
     try:
         run = run_buttons(args.robot, teach=not args.no_teach, buttons=buttons,
                           seed=args.seed, params=params, program=args.program,
                           save_to=None if args.program else
                           Path(args.save or TASKS_DIR / "taught" / f"buttons_{args.robot}.json"),
-                          solver=args.solver, progress=_progress)
+                          solver=args.solver, progress=_progress, backend=args.backend)
     except (ProgramError, PressError, ValueError, KeyError) as exc:
         print(f"qp-cobot buttons: {exc}", file=sys.stderr)
         return 2
@@ -102,5 +102,8 @@ def register(subparsers) -> None:
     p.add_argument("--plot", default=None, metavar="DIR", help="write one PNG per button")
     p.add_argument("--save", default=None, metavar="FILE",
                    help="where to save the taught program (default tasks/taught/buttons_R.json)")
+    p.add_argument("--backend", choices=("sim", "bcap-sim"), default="sim",
+                   help="transport: sim (in-process) or bcap-sim (b-CAP slave mode through "
+                        "a loopback socket; position-streaming robots, e.g. vs087)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON (last line)")
     p.set_defaults(func=cmd_buttons)

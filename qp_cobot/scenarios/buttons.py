@@ -330,9 +330,13 @@ def press_button(rt: Runtime, panel: ButtonPanel, i: int, wp: Waypoint,
 def run_buttons(robot: str = "ur5", teach: bool = True, buttons: Sequence[int] | None = None,
                 seed: int = 0, params: PressParams | None = None,
                 program: str | Path | None = None, save_to: str | Path | None = None,
-                solver: str = "daqp", progress: Callable[[str], None] | None = None
-                ) -> ButtonsRun:
+                solver: str = "daqp", progress: Callable[[str], None] | None = None,
+                backend: str = "sim") -> ButtonsRun:
     """The whole use case in simulation; see the module docstring.
+
+    ``backend``: ``sim`` (in-process) or ``bcap-sim`` (the controller streams slvMove to an
+    in-process b-CAP server on 127.0.0.1 that drives the same simulated world; position
+    robots, e.g. vs087; the operator and the evaluation use the server's world).
 
     ``program``: a program file to reproduce (no teaching); else taught (``teach``) or from
     the drawing. ``save_to``: where to write the program (taught or designed).
@@ -341,9 +345,35 @@ def run_buttons(robot: str = "ur5", teach: bool = True, buttons: Sequence[int] |
     """
     say = progress or (lambda _m: None)
     wall0 = time.perf_counter()
+    if backend not in ("sim", "bcap-sim"):
+        raise ValueError(f"run_buttons: backend {backend!r}: 'sim' or 'bcap-sim'")
     cfg = load_robot_config(robot)
-    backend, panel, model = build_world(cfg, seed=seed)
-    rt = Runtime(backend, solver=solver)
+    if backend == "bcap-sim" and cfg.command_interface != "position":
+        raise ValueError(f"bcap-sim drives position-streaming robots (slvMove); {cfg.name} "
+                         f"is {cfg.command_interface}")
+    sim, panel, model = build_world(cfg, seed=seed)
+    if backend == "sim":
+        return _run_buttons(sim, Runtime(sim, solver=solver), cfg, panel, model, teach,
+                            buttons, seed, params, program, save_to, say, wall0)
+    from ..backends.bcap.backend import BcapBackend
+    from ..backends.bcap.server import BcapServer
+
+    server = BcapServer(cfg, "127.0.0.1", 0, sim=sim, slave_timeout=1.0, verbose=False).start()
+    link = None
+    try:
+        link = BcapBackend(cfg, *server.address, realtime=False, verbose=False)
+        return _run_buttons(sim, Runtime(link, solver=solver), cfg, panel, model, teach,
+                            buttons, seed, params, program, save_to, say, wall0)
+    finally:
+        if link is not None:
+            link.close()
+        server.stop()
+
+
+def _run_buttons(backend, rt, cfg, panel, model, teach, buttons, seed, params, program,
+                 save_to, say, wall0) -> ButtonsRun:
+    """run_buttons' body: ``backend`` is the simulated world (operator, ground truth),
+    ``rt`` the runtime on whatever transport reaches it."""
     results: list[RunResult] = []
     teach_fig: dict = {}
     if program is not None:

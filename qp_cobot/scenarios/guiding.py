@@ -40,7 +40,7 @@ import pinocchio as pin
 
 from ..config import RobotConfig, load_robot_config
 from ..robot_model import RobotModel
-from ..runtime import RunResult, Runtime
+from ..runtime import RunResult, Runtime, SkillStatus
 from ..sim import SimBackend
 from ..sim.operator import (
     Do,
@@ -247,20 +247,77 @@ class _Recorder:
         return {k: np.asarray(v) for k, v in self.d.items()}
 
 
+class _OperatorOnStep:
+    """bcap-sim: the simulated operator acts in the server's world, before each physics
+    step (``BcapServer.on_step``), at the simulated controller's time — like a person
+    next to a real controller; the controller only sees the robot through the socket."""
+
+    def __init__(self, operator: SimOperator):
+        self.operator = operator
+
+    def __call__(self, server) -> None:
+        self.operator.step(float(server.sim.time))
+
+
+class _UntilOperatorDone(OperatedSkill):
+    """OperatedSkill whose operator is stepped elsewhere (bcap-sim's on_step)."""
+
+    def update(self, ctx):
+        status = self.skill.update(ctx)
+        if self.on_cycle is not None:
+            self.on_cycle(ctx)
+        if status is SkillStatus.RUNNING and self.operator.done:
+            return SkillStatus.DONE
+        return status
+
+
 def run_guiding(robot: str, scenario: str, seed: int = 0, solver: str = "daqp",
-                log_path: str | None = None, max_time: float = 120.0) -> GuidingRun:
-    """Run a guiding scenario on the simulated robot; figures from the ground truth."""
+                log_path: str | None = None, max_time: float = 120.0,
+                backend: str = "sim") -> GuidingRun:
+    """Run a guiding scenario on the simulated robot; figures from the ground truth.
+
+    ``backend``: ``sim`` (SimBackend in-process) or ``bcap-sim`` (a b-CAP server on
+    127.0.0.1:<ephemeral> driving the simulated robot in slave mode; the controller streams
+    slvMove through the TCP socket with :class:`~qp_cobot.backends.bcap.BcapBackend`, the
+    operator pushes on the server's world through ``on_step``; position-interface robots
+    only, e.g. the VS-087)."""
+    if backend not in ("sim", "bcap-sim"):
+        raise ValueError(f"run_guiding: backend {backend!r}: the simulated operator needs "
+                         "'sim' or 'bcap-sim' (a real robot needs a real operator)")
     cfg = load_robot_config(robot)
     model = RobotModel(cfg)
     enabling = EnablingInput()
     guide = GuideSkill(enabling)
     sc = build_scenario(scenario, cfg, model, guide, seed)
     guide.set_precision(False)
-    backend = SimBackend(cfg, q0=sc.q0, seed=seed)
-    rt = Runtime(backend, solver=solver, log_path=log_path)
-    operator = SimOperator(backend, enabling, sc.script, sc.params, on_save=guide.save_pose)
-    rec = _Recorder(backend, guide)
-    res = rt.run(OperatedSkill(guide, operator, on_cycle=rec), max_time=max_time)
+    sim = SimBackend(cfg, q0=sc.q0, seed=seed)
+    operator = SimOperator(sim, enabling, sc.script, sc.params, on_save=guide.save_pose)
+    rec = _Recorder(sim, guide)
+    if backend == "sim":
+        rt = Runtime(sim, solver=solver, log_path=log_path)
+        res = rt.run(OperatedSkill(guide, operator, on_cycle=rec), max_time=max_time)
+    else:
+        from ..backends.bcap.backend import BcapBackend
+        from ..backends.bcap.server import BcapServer
+
+        if cfg.command_interface != "position":
+            raise ValueError(f"bcap-sim drives position-streaming robots (slvMove); "
+                             f"{cfg.name} is {cfg.command_interface}")
+        server = BcapServer(cfg, "127.0.0.1", 0, sim=sim, slave_timeout=1.0,
+                            on_step=_OperatorOnStep(operator), verbose=False).start()
+        link = None
+        try:
+            link = BcapBackend(cfg, *server.address, realtime=False, verbose=False)
+            rt = Runtime(link, solver=solver, log_path=log_path)
+            res = rt.run(_UntilOperatorDone(guide, operator, on_cycle=rec), max_time=max_time)
+            res.metrics["bcap"] = {"moves": link.moves, "recoveries": link.recoveries,
+                                   "server_fallbacks": server.stats["fallbacks"],
+                                   "rtt_ms_median": float(np.median(link.rtt_s) * 1e3)
+                                   if link.rtt_s else None}
+        finally:
+            if link is not None:
+                link.close()
+            server.stop()
     data = rec.arrays()
     run = GuidingRun(cfg.name, sc, cfg, guide, operator, res, data, {})
     run.figures = figures(run)

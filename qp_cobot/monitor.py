@@ -1,0 +1,146 @@
+"""Run-time monitors that turn bad input into a controlled stop (SPEC §2.9, issue 4 item 4).
+
+:class:`SensorMonitor` checks every F/T sample before and after the wrench pipeline:
+
+- dropout: ``read_wrench()`` raised or returned nothing;
+- NaN / inf in the raw sample (the pipeline's own check raises the same SensorFault);
+- frozen (stale timestamp): sample age ``t_state − t_sample`` [s] above ``max_age_s``,
+  default ``stale_periods`` (1.5) sensor periods + ``stale_margin_s`` (default half a
+  control period). In simulation the age of a healthy sample never exceeds one sensor
+  period + one physics step; a frozen sensor is caught at the first control cycle whose
+  age passes the threshold (≤ 2 control cycles after the first missing sample for the
+  seed robots: see ``tests/test_faults.py``). Sample and joint state must be stamped on
+  the same clock (the backends do so);
+- spike: ``‖f_world − f_world_low‖ > spike_force_n`` [N] (default 30 N), the compensated
+  force against its low-pass (4.1) (a hand or a contact builds up far slower than the
+  low-pass' 50 ms; 30 N is ~300 σ of the sensor noise of the seed robots); optionally the
+  same on the torque (``spike_torque_nm``).
+
+:class:`ForceCap` is the protective stop on the contact force: ``‖f_world‖ > cap_n`` [N]
+(compensated force, world frame; default 150 N, the order of the ISO/TS 15066 transient
+limits for the hand) → SensorFault-like :class:`ForceCapExceeded`, a controlled stop.
+
+Every violation raises a subclass of :class:`~qp_cobot.wrench.SensorFault` whose message
+names the check, the measured value and the threshold; the runtime catches it and
+decelerates within the acceleration limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backends.base import WrenchSample
+from .config import RobotConfig
+from .wrench import SensorFault, WrenchState
+
+
+class SensorDropout(SensorFault):
+    """read_wrench() raised or returned nothing."""
+
+
+class SensorFrozen(SensorFault):
+    """The sample is older than the monitor's max age (stale timestamp)."""
+
+
+class SensorSpike(SensorFault):
+    """The compensated force jumped away from its low-pass."""
+
+
+class ForceCapExceeded(SensorFault):
+    """Contact force above the protective-stop cap."""
+
+
+class CycleOverrun(RuntimeError):
+    """The control cycle's work took longer than allowed (realtime backends)."""
+
+
+@dataclass
+class SensorMonitor:
+    """Explicit thresholds of the F/T checks (see the module docstring).
+
+    Args:
+        sensor_period_s: [s] 1 / ft_sensor.rate_hz.
+        control_period_s: [s] the robot's control period.
+        max_age_s: [s] stale threshold; None = stale_periods·sensor period + stale_margin_s.
+        stale_periods: sensor periods a sample may age before it is stale.
+        stale_margin_s: [s] margin; None = half a control period.
+        spike_force_n: [N] max ‖f_world − f_world_low‖ (None disables).
+        spike_torque_nm: [N·m] max ‖tau_world − tau_world_low‖ (None disables).
+    """
+
+    sensor_period_s: float
+    control_period_s: float
+    max_age_s: float | None = None
+    stale_periods: float = 1.5
+    stale_margin_s: float | None = None
+    spike_force_n: float | None = 30.0
+    spike_torque_nm: float | None = None
+
+    def __post_init__(self):
+        if self.max_age_s is None:
+            margin = 0.5 * self.control_period_s if self.stale_margin_s is None \
+                else self.stale_margin_s
+            self.max_age_s = self.stale_periods * self.sensor_period_s + margin
+        if not self.max_age_s > 0:
+            raise ValueError(f"SensorMonitor.max_age_s must be > 0, got {self.max_age_s}")
+        self.max_age_seen_s = 0.0          # [s] largest healthy sample age (diagnostics)
+
+    @classmethod
+    def for_robot(cls, cfg: RobotConfig, **kw) -> SensorMonitor:
+        return cls(1.0 / cfg.sensor.rate_hz, cfg.period, **kw)
+
+    def check_sample(self, sample: WrenchSample | None, t_state: float) -> WrenchSample:
+        """Dropout, NaN and stale checks of a raw sample read at joint-state time t_state."""
+        if sample is None:
+            raise SensorDropout("F/T dropout: read_wrench returned nothing")
+        raw = np.concatenate((np.asarray(sample.force, float).reshape(-1),
+                              np.asarray(sample.torque, float).reshape(-1)))
+        if raw.size != 6:
+            raise SensorFault(f"F/T sample {sample.seq} has {raw.size} values, expected 6")
+        if not np.isfinite(raw).all() or not np.isfinite(sample.t):
+            raise SensorFault(f"F/T sample {sample.seq} at t={sample.t} s contains NaN/inf")
+        age = t_state - float(sample.t)
+        if age > self.max_age_s:
+            raise SensorFrozen(f"F/T frozen: sample {sample.seq} is {age * 1e3:.2f} ms old "
+                               f"(max {self.max_age_s * 1e3:.2f} ms)")
+        self.max_age_seen_s = max(self.max_age_seen_s, age)
+        return sample
+
+    def check_wrench(self, w: WrenchState) -> None:
+        """Spike check of the compensated wrench against its low-pass (world frame)."""
+        if self.spike_force_n is not None:
+            d = float(np.linalg.norm(w.f_world - w.f_world_low))
+            if d > self.spike_force_n:
+                raise SensorSpike(f"F/T spike: compensated force {d:.1f} N away from its "
+                                  f"low-pass (max {self.spike_force_n:g} N)")
+        if self.spike_torque_nm is not None:
+            d = float(np.linalg.norm(w.tau_world - w.tau_world_low))
+            if d > self.spike_torque_nm:
+                raise SensorSpike(f"F/T spike: compensated torque {d:.2f} N·m away from its "
+                                  f"low-pass (max {self.spike_torque_nm:g} N·m)")
+
+    def __repr__(self) -> str:
+        return (f"SensorMonitor(max_age={self.max_age_s * 1e3:.1f} ms, "
+                f"spike_force={self.spike_force_n} N, spike_torque={self.spike_torque_nm} N·m)")
+
+
+@dataclass
+class ForceCap:
+    """Protective stop: ‖f_world‖ (compensated contact force, world frame) > cap_n [N]."""
+
+    cap_n: float = 150.0
+
+    def __post_init__(self):
+        if not self.cap_n > 0:
+            raise ValueError(f"ForceCap.cap_n must be > 0, got {self.cap_n}")
+
+    def check(self, w: WrenchState) -> None:
+        f = float(np.linalg.norm(w.f_world))
+        if f > self.cap_n:
+            raise ForceCapExceeded(f"protective stop: contact force {f:.1f} N above the cap "
+                                   f"{self.cap_n:g} N")
+
+    def __repr__(self) -> str:
+        return f"ForceCap({self.cap_n:g} N)"

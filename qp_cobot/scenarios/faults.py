@@ -1,0 +1,395 @@
+"""The fault table (issue 4 item 4): every fault injected during a motion, each must end in
+a controlled stop with everything taught still on disk.
+
+For each motion fault: a taught program (3 waypoints) is saved with
+:func:`~qp_cobot.program.save_program`, the robot starts a Cartesian move (0.15 m along
+world x, 0.1 m along y, 0.2 m/s), the fault is injected (:mod:`qp_cobot.sim.faults`) once
+the move is under way (t ≈ 0.4 s), the runtime stops, and the program is reloaded and
+compared (``program_intact``). The program-file and robot-config faults happen before any
+motion: the load raises (ProgramError / ConfigError naming the field) and nothing moves.
+
+Figures per fault (:class:`FaultOutcome`): ``detected_cycle`` (control cycles from the
+fault's onset to the cycle in which the runtime detected it), ``stop_began_cycle`` (cycles
+from the onset to the first decelerating command: the runtime sends it in the detection
+cycle; for ``disconnect`` it is the robot controller's own stop after its watchdog delay),
+``max_decel_ratio`` (max_j |Δq̇_j|/(a_max_j·dt) over the stop; ≤ 1), ``nan_commands``,
+``limit_violations``, ``program_intact``, ``rest_speed_rad_s`` (max measured joint speed
+0.2 s after the stop, ground truth), ``reason``.
+
+Pass: detected_cycle ≤ 2, max_decel_ratio ≤ 1 (+1e-9), no NaN command, no limit
+violation, program intact (and, for motion faults, the robot at rest afterwards).
+
+Choices: the wrench pipeline is tared at rest before each run (a cell tares before a job;
+untared, the sensor offset biases the force-cap check by a few N). The stall (20 ms in
+one cycle) is caught by the runtime's wall-clock overrun check, armed for that run at
+max(period, 10 ms) — in lock-step simulation the physics waits, so only the wall clock
+shows the stall; 10 ms keeps a shared machine's occasional slow cycle from a false stop.
+The disconnect in-process: the runtime cannot send anything more; the robot controller's
+own stop is modelled (:meth:`~qp_cobot.sim.faults.FaultyBackend.robot_side_stop`: last
+speed for 4 cycles — ur-rtde arms the watchdog at a quarter of the control rate — then a
+ramp at a_max). Through ``bcap-sim`` (``backend="bcap-sim"``) the socket is really cut:
+bcap-sim falls back to normal mode and its servos hold the last target, and the measured
+(ground truth) deceleration of that hold is reported — it exceeds a_max (≈ 1.8× on the
+VS-087), so that row does not pass; nor does the stall there, because a 20 ms stall is
+longer than the 16 ms slave-mode timeout (the controller stops the robot first).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import socket
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import ConfigError, load_robot_config, resolve_robot_path
+from ..program import Program, ProgramError, Waypoint, load_program, save_program
+from ..robot_model import RobotModel
+from ..runtime import Runtime
+from ..sim import SimBackend
+from ..sim.faults import FaultyBackend, InfeasibleAt
+from ..skills.motion import CartesianMove
+from ..wrench import WrenchPipeline
+
+MOTION_FAULTS = ("sensor_nan", "sensor_frozen", "sensor_spike", "sensor_dropout",
+                 "backend_disconnect", "stalled_cycle", "infeasible_qp", "force_cap")
+FILE_FAULTS = ("malformed_program", "malformed_config")
+ALL_FAULTS = MOTION_FAULTS + FILE_FAULTS
+_INJECT = {"sensor_nan": "nan", "sensor_frozen": "frozen", "sensor_spike": "spike",
+           "sensor_dropout": "dropout", "backend_disconnect": "disconnect",
+           "stalled_cycle": "stall", "force_cap": "force_cap"}
+ONSET_S = 0.4            # [s] fault onset during the move
+FORCE_CAP_N = 150.0      # [N] protective-stop cap used by the table
+WATCHDOG_CYCLES = 4      # robot-side watchdog delay after a disconnect (ur-rtde default:
+                         # setWatchdog at a quarter of the control rate)
+DECEL_TOL = 1e-9
+STALL_DETECT_S = 0.010   # [s] overrun threshold of the stall fault (≥ the period)
+
+
+@dataclass
+class FaultOutcome:
+    name: str
+    detected_cycle: int | None
+    stop_began_cycle: int | None
+    max_decel_ratio: float
+    nan_commands: int
+    limit_violations: int
+    program_intact: bool
+    reason: str = ""
+    before_motion: bool = False
+    cycles: int = 0
+    rest_speed_rad_s: float = 0.0
+    speed_at_onset_rad_s: float = 0.0
+    reason_in_log: bool | None = None
+    robot_stop: str = ""               # when the robot had to stop on its own
+    passed: bool = False
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _taught_program(cfg, model: RobotModel) -> Program:
+    prog = Program(cfg.name, name="fault_table", description="taught before a fault")
+    for i, dq in enumerate((np.zeros(cfg.nq), 0.1 * np.ones(cfg.nq), -0.1 * np.ones(cfg.nq))):
+        prog.add(Waypoint.from_q(f"p{i + 1}", cfg.home + dq, model))
+    return prog
+
+
+def _same_program(a: Program, b: Program) -> bool:
+    return (len(a.waypoints) == len(b.waypoints)
+            and all(wa.name == wb.name and np.allclose(wa.q, wb.q, atol=1e-12)
+                    and np.allclose(wa.position, wb.position, atol=1e-9)
+                    for wa, wb in zip(a.waypoints, b.waypoints)))
+
+
+def _program_intact(path: Path, taught: Program, text: str, cfg) -> bool:
+    try:
+        back = load_program(path, robot=cfg)
+    except ProgramError:
+        return False
+    return path.read_text() == text and _same_program(back, taught)
+
+
+def _goal(model: RobotModel, cfg) -> np.ndarray:
+    T = model.fk(cfg.home).copy()
+    T[:3, 3] += (0.15, 0.10, 0.0)
+    return T
+
+
+def rest_offsets(sim, model: RobotModel, pipeline, n: int = 25) -> np.ndarray:
+    """Tare at rest (what a real cell does before a job): the mean of ``n`` raw samples of
+    the simulated sensor minus the tool's weight gives the sensor offsets [N, N·m] (sensor
+    frame). Steps the simulation ``n`` periods holding the robot where it is."""
+    cfg = model.cfg
+    acc = []
+    for _ in range(n):
+        st = sim.read_state()
+        sim.send(np.zeros(cfg.nq), st.q)
+        sim.sync()
+        model.update(sim.read_state().q)
+        w = sim.read_wrench()
+        g = pipeline.gravity_wrench_sensor(model.R_world("sensor"))
+        acc.append(np.concatenate((w.force, w.torque)) - g)
+    return np.mean(acc, axis=0)
+
+
+def apply_offsets(pipeline, off: np.ndarray) -> None:
+    import dataclasses
+
+    pipeline.set_tool(dataclasses.replace(pipeline.tool, force_offset=off[:3],
+                                          torque_offset=off[3:]))
+
+
+def tare(rt: Runtime, sim, n: int = 25) -> np.ndarray:
+    """Tare the runtime's wrench pipeline at rest on the simulation ``sim``."""
+    off = rest_offsets(sim, rt.model, rt.pipeline, n)
+    apply_offsets(rt.pipeline, off)
+    return off
+
+
+def _servo_hold(sim, q_hold: np.ndarray, dq0: np.ndarray, duration: float = 0.2) -> float:
+    """The robot holding ``q_hold`` under its servos on its own (bcap-sim's fall-back to
+    normal mode, played on the world): max_j |Δq̇_j|/(a_max_j·dt) of the *measured* joint
+    velocity (ground truth) while it stops."""
+    cfg = sim.cfg
+    dt = cfg.period
+    prev, ratio = np.asarray(dq0, float), 0.0
+    for _ in range(round(duration / dt)):
+        sim.send(np.zeros(cfg.nq), q_hold)
+        sim.sync()
+        dq = sim.read_state().dq
+        ratio = max(ratio, float(np.max(np.abs(dq - prev) / (cfg.a_max * dt))))
+        prev = dq
+    return ratio
+
+
+def _passed(o: FaultOutcome) -> bool:
+    ok = (o.detected_cycle is not None and o.detected_cycle <= 2
+          and o.max_decel_ratio <= 1.0 + DECEL_TOL and o.nan_commands == 0
+          and o.limit_violations == 0 and o.program_intact)
+    if not o.before_motion:
+        ok = ok and o.rest_speed_rad_s < 1e-2
+    return ok
+
+
+def run_motion_fault(name: str, robot: str = "ur5", workdir: str | Path | None = None,
+                     seed: int = 0, log: bool = True, backend: str = "sim",
+                     slave_timeout: float = 0.016) -> FaultOutcome:
+    """Inject ``name`` during a Cartesian move on the simulated ``robot``.
+
+    ``backend="bcap-sim"``: through a b-CAP socket to an in-process bcap-sim (position
+    robots, e.g. vs087; ``slave_timeout`` [s] is the server's slave-mode watchdog, 16 ms
+    like bcap-sim's default). A disconnect then cuts the socket; the server falls back to
+    normal mode and holds its last target (its servo stop is measured on the ground truth).
+    """
+    if backend not in ("sim", "bcap-sim"):
+        raise ValueError(f"fault table backend {backend!r}: 'sim' or 'bcap-sim'")
+    if name not in MOTION_FAULTS:
+        raise ValueError(f"unknown motion fault {name!r}; choose one of {MOTION_FAULTS}")
+    cfg = load_robot_config(robot)
+    model = RobotModel(cfg)
+    work = Path(workdir or tempfile.mkdtemp(prefix="qp_cobot_faults_"))
+    work.mkdir(parents=True, exist_ok=True)
+    taught = _taught_program(cfg, model)
+    ppath = save_program(taught, work / f"{cfg.name}_{name}.json", robot=cfg)
+    text = ppath.read_text()
+
+    dt = cfg.period
+    onset = round(ONSET_S / dt)
+    sim = SimBackend(cfg, seed=seed)
+    off = rest_offsets(sim, model, WrenchPipeline(cfg.tool))   # before any link: clocks agree
+    server = link = None
+    inner = sim
+    cut = None
+    if backend == "bcap-sim":
+        from ..backends.bcap.backend import BcapBackend
+        from ..backends.bcap.server import BcapServer
+
+        if cfg.command_interface != "position":
+            raise ValueError(f"bcap-sim drives position-streaming robots; {cfg.name} is "
+                             f"{cfg.command_interface}")
+        server = BcapServer(cfg, "127.0.0.1", 0, sim=sim, slave_timeout=slave_timeout,
+                            verbose=False).start()
+        inner = link = BcapBackend(cfg, *server.address, realtime=False, verbose=False)
+
+        def cut():                                   # the cable is pulled
+            for conn in list(server._conns.values()):
+                conn.sock.shutdown(socket.SHUT_RDWR)
+    skill = CartesianMove(_goal(model, cfg), v_lin=0.2, a_lin=0.5, j_lin=5.0)
+    if name == "infeasible_qp":
+        be = inner
+        skill = InfeasibleAt(skill, onset)
+        faulty = None
+    else:
+        f_onset = 5 if name == "force_cap" else onset      # the force needs time to build up
+        faulty = be = FaultyBackend(inner, _INJECT[name], f_onset, seed=seed,
+                                    cap_n=FORCE_CAP_N, world=sim, cut=cut)
+    log_path = work / f"{cfg.name}_{backend}_{name}.mcap" if log else None
+    # overrun threshold for the stall: one period, but at least STALL_DETECT_S — lock-step
+    # runs on a shared machine see occasional 2–5 ms cycles (VS-087: 2 ms period; through
+    # bcap-sim the work includes an @FT round trip): still half the 20 ms stall
+    overrun = max(dt, STALL_DETECT_S) if name == "stalled_cycle" else None
+    rt = Runtime(be, model=model, log_path=log_path, force_cap=FORCE_CAP_N,
+                 overrun_s=overrun)
+    apply_offsets(rt.pipeline, off)
+    try:
+        return _finish_motion_fault(name, cfg, rt, be, faulty, skill, sim, server, ppath,
+                                    taught, text, log_path, dt)
+    finally:
+        if link is not None:
+            link.close()
+        if server is not None:
+            server.stop()
+
+
+def _finish_motion_fault(name, cfg, rt, backend, faulty, skill, sim, server, ppath, taught,
+                         text, log_path, dt) -> FaultOutcome:
+    speed = []
+
+    class _Watch:                     # joint speed when the fault hits (measured)
+        def __call__(self, ctx):
+            speed.append(float(np.abs(ctx.state.dq).max()))
+
+    watch = _Watch()
+    orig_update = skill.update
+
+    def update(ctx):
+        watch(ctx)
+        return orig_update(ctx)
+
+    skill.update = update
+    res = rt.run(skill, max_time=10.0)
+    fault_cycle = (faulty.fault_cycle if faulty is not None else skill.fault_cycle)
+    stop_began = None
+    ratio = res.max_decel_ratio
+    robot_stop = ""
+    if server is not None and res.fault == "BackendError" or \
+            server is not None and "BackendError" in res.reason:
+        # the link died: bcap-sim fell back to normal mode and holds its last target
+        dq0 = sim.read_state().dq
+        ratio = max(ratio, _servo_hold(sim, server.target, dq0))
+        robot_stop = "bcap-sim fell back to normal mode: servo hold of the last target"
+        if res.fault == "BackendError":
+            stop_began = res.stop_cycle - fault_cycle if fault_cycle is not None else None
+    elif name == "backend_disconnect" and faulty is not None and faulty.disconnected:
+        stop = faulty.robot_side_stop(delay_cycles=WATCHDOG_CYCLES)
+        ratio = max(ratio, stop["max_decel_ratio"])
+        stop_began = WATCHDOG_CYCLES
+        robot_stop = (f"simulated controller watchdog: last speed for {WATCHDOG_CYCLES} "
+                      "cycles, then a ramp at a_max")
+    else:
+        for _ in range(round(0.2 / dt)):           # the robot holds: measure its rest
+            backend.send(np.zeros(cfg.nq), rt.q_target)
+            backend.sync()
+    detected = None
+    if fault_cycle is not None and res.stop_cycle is not None:
+        detected = res.stop_cycle - fault_cycle
+        if stop_began is None:
+            stop_began = detected
+    reason_in_log = None
+    if log_path is not None and log_path.exists() and res.reason:
+        from ..log import read_log
+        try:
+            st = read_log(log_path).get("status", [])
+            reason_in_log = any(res.reason.split(":")[0] in str(s) for s in st)
+        except Exception:  # noqa: BLE001
+            reason_in_log = False
+    rest = float(np.abs(sim.read_state().dq).max())
+    k0 = min(fault_cycle if fault_cycle is not None else 0, max(len(speed) - 1, 0))
+    o = FaultOutcome(name, detected, stop_began, float(ratio), res.nan_commands,
+                     res.limit_violations, _program_intact(ppath, taught, text, cfg),
+                     reason=res.reason, cycles=res.cycles, rest_speed_rad_s=rest,
+                     speed_at_onset_rad_s=speed[k0] if speed else 0.0,
+                     reason_in_log=reason_in_log, robot_stop=robot_stop)
+    if name == "backend_disconnect":
+        o.reason_in_log = None       # the failing cycle is never logged (nothing was sent)
+    o.passed = _passed(o) and res.status == "stopped"
+    return o
+
+
+def run_file_fault(name: str, robot: str = "ur5", workdir: str | Path | None = None
+                   ) -> FaultOutcome:
+    """A malformed program file / robot config: the load fails before any motion; the taught
+    program on disk is untouched (a refused save leaves it too)."""
+    cfg = load_robot_config(robot)
+    model = RobotModel(cfg)
+    work = Path(workdir or tempfile.mkdtemp(prefix="qp_cobot_faults_"))
+    work.mkdir(parents=True, exist_ok=True)
+    taught = _taught_program(cfg, model)
+    ppath = save_program(taught, work / f"{cfg.name}_{name}.json", robot=cfg)
+    text = ppath.read_text()
+    reason = ""
+    detected = None
+    if name == "malformed_program":
+        d = json.loads(text)
+        d["waypoints"][1]["q"] = d["waypoints"][1]["q"][:2] + ["oops"]
+        refused = []
+        for kind, body in (("wrong type", json.dumps(d)), ("truncated", text[:-40])):
+            bad = work / f"{cfg.name}_bad_program_{kind.replace(' ', '_')}.json"
+            bad.write_text(body)
+            try:
+                load_program(bad, robot=cfg)
+            except ProgramError as exc:
+                refused.append(f"{kind}: ProgramError: {exc}")
+        if len(refused) == 2:
+            detected = 0
+        reason = "; ".join(refused)
+        # a bad program is refused by save_program before the good file is touched
+        broken = _taught_program(cfg, model)
+        broken.waypoints[1].q[0] = np.nan
+        try:
+            save_program(broken, ppath, robot=cfg)
+            reason += "; BAD: save_program accepted a NaN waypoint"
+            detected = None
+        except ProgramError as exc:
+            reason += f"; save refused: ProgramError: {exc}"
+    elif name == "malformed_config":
+        src = resolve_robot_path(robot)
+        cdir = work / f"bad_{cfg.name}"
+        if cdir.exists():
+            shutil.rmtree(cdir)
+        shutil.copytree(src.parent, cdir)
+        ytext = (cdir / src.name).read_text()
+        ytext = re.sub(r"(?m)^control_period_s:\s*\S+", "control_period_s: fast", ytext,
+                       count=1)
+        (cdir / src.name).write_text(ytext)
+        try:
+            load_robot_config(cdir / src.name)
+        except ConfigError as exc:
+            reason = f"ConfigError: {exc}"
+            detected = 0
+    else:
+        raise ValueError(f"unknown file fault {name!r}; choose one of {FILE_FAULTS}")
+    o = FaultOutcome(name, detected, detected, 0.0, 0, 0,
+                     _program_intact(ppath, taught, text, cfg), reason=reason,
+                     before_motion=True)
+    o.passed = _passed(o)
+    return o
+
+
+def run_fault_table(robot: str = "ur5", faults=ALL_FAULTS, workdir: str | Path | None = None,
+                    seed: int = 0, progress=None, backend: str = "sim",
+                    slave_timeout: float = 0.016) -> dict:
+    """Every fault on ``robot``; returns {'robot', 'backend', 'faults': [...],
+    'all_passed'}."""
+    out = []
+    tmp = None
+    if workdir is None:             # the programs and logs live there during the table
+        workdir = tmp = tempfile.mkdtemp(prefix="qp_cobot_faults_")
+    try:
+        for name in faults:
+            o = (run_file_fault(name, robot, workdir) if name in FILE_FAULTS
+                 else run_motion_fault(name, robot, workdir, seed, backend=backend,
+                                    slave_timeout=slave_timeout))
+            if progress is not None:
+                progress(o)
+            out.append(o.to_dict())
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return {"robot": robot, "backend": backend, "faults": out,
+            "all_passed": all(f["passed"] for f in out)}
