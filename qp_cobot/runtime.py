@@ -262,7 +262,8 @@ class Runtime:
                 elif not stopping:
                     try:
                         sample = self._read_wrench(state.t)
-                        wrench = self.pipeline.process(sample, self.model.R_world("sensor"), dt)
+                        wrench = self.pipeline.process(
+                            sample, self.model.frame_pose(self.model.sensor_id)[1], dt)
                         if self.monitor is not None:
                             self.monitor.check_wrench(wrench)
                         if self.force_cap is not None:

@@ -323,19 +323,25 @@ class HalfSpaceWall(Limit):
         self.distance = np.inf
         self._lo = np.array([-INF])
         self._hi = np.zeros(1)
+        self._row = None
+        self._n = tuple(float(x) for x in self.normal)
 
     def rows(self, model: RobotModel, q, dq_prev, dt, inner: bool = False):
         if self._fid is None:
             self._fid = model.frame_id(self.frame)
-        Jv = model.jacobian_world_aligned(self._fid)[:3]
+        J = model.jacobian_world_aligned(self._fid)
         p = model.frame_pose(self._fid)[0]
-        self.distance = delta = self.offset - float(self.normal @ p)   # [m] ≥ 0 inside
+        n0, n1, n2 = self._n
+        self.distance = delta = self.offset - (n0 * p[0] + n1 * p[1] + n2 * p[2])  # [m]
         if delta > 0:
-            hi = min(self.gain * delta / dt, (2.0 * self.decel * delta) ** 0.5)
+            hi = min(self.gain * delta / dt, math.sqrt(2.0 * self.decel * delta))
         else:
             hi = max(self.gain * delta / dt, -self.recovery_speed)
         self._hi[0] = hi
-        return (self.normal @ Jv)[None, :], self._lo, self._hi
+        if self._row is None or self._row.shape[1] != J.shape[1]:
+            self._row = np.zeros((1, J.shape[1]))
+        np.dot(self.normal, J[:3], out=self._row[0])
+        return self._row, self._lo, self._hi
 
     def __repr__(self) -> str:
         return f"HalfSpaceWall(n={np.round(self.normal, 3).tolist()}, d={self.offset})"

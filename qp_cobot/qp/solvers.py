@@ -52,7 +52,6 @@ class DaqpSolver(QPSolver):
         else:
             self._solve = daqp.solve
         self._sense: dict[int, np.ndarray] = {}
-        self._buf: dict[int, tuple] = {}
         self._A0: dict[int, np.ndarray] = {}
 
     def solve(self, H, f, lb, ub, A, lo, hi):
@@ -63,15 +62,8 @@ class DaqpSolver(QPSolver):
                 A = self._A0[n] = np.zeros((0, n))
             bu, bl = ub, lb
         else:
-            m = n + A.shape[0]
-            buf = self._buf.get(m)
-            if buf is None:
-                buf = self._buf[m] = (np.empty(m), np.empty(m), np.zeros(m, dtype=np.int32))
-            bu, bl = buf[0], buf[1]
-            bu[:n] = ub
-            bu[n:] = hi
-            bl[:n] = lb
-            bl[n:] = lo
+            bu = np.concatenate((ub, hi))
+            bl = np.concatenate((lb, lo))
         sense = self._sense.get(len(bu))
         if sense is None:
             sense = self._sense[len(bu)] = np.zeros(len(bu), dtype=np.int32)
