@@ -51,8 +51,14 @@ class WrenchState:
     tau_world: np.ndarray = field(default_factory=lambda: np.zeros(3))      # [N·m] about sensor
     f_world_low: np.ndarray = field(default_factory=lambda: np.zeros(3))    # [N] low-passed
     tau_world_low: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [N·m] low-passed
-    raw: np.ndarray = field(default_factory=lambda: np.zeros(6))            # [N, N·m] sensor
+    raw_force: np.ndarray = field(default_factory=lambda: np.zeros(3))      # [N] sensor frame
+    raw_torque: np.ndarray = field(default_factory=lambda: np.zeros(3))     # [N·m] sensor frame
     seq: int = -1
+
+    @property
+    def raw(self) -> np.ndarray:
+        """The raw sample [f; tau] in the sensor frame."""
+        return np.concatenate((self.raw_force, self.raw_torque))
 
     @property
     def wrench_world(self) -> np.ndarray:
@@ -83,18 +89,19 @@ class WrenchPipeline:
         return np.concatenate((mg_sensor, cross(self.tool.com_in_sensor, mg_sensor)))
 
     def process(self, sample: WrenchSample, R_world_sensor: np.ndarray, dt: float) -> WrenchState:
-        """Compensate one raw sample with the sensor orientation R_world_sensor (from FK)."""
+        """Compensate one raw sample with the sensor orientation R_world_sensor (from FK).
+        The returned state's arrays are fresh every cycle (safe to keep)."""
         st = self.state
-        W = np.empty((2, 3))                     # rows: f_world [N], tau_world [N·m]
+        W = np.empty((4, 3))     # rows: f_world, tau_world [N; N·m], then their low-pass
         k = min(self.lowpass_gain * dt, 1.0)
         ok = _compensate(sample.force, sample.torque, R_world_sensor, self._com, self._offset6,
                          self._mg_world, self._low, k, self._started, W)
         if not ok:
             raise SensorFault(f"F/T sample {sample.seq} at t={sample.t:.4f} s contains NaN/inf")
         self._started = True
+        self._low = W[2:]
         st.t = sample.t
-        st.f_world, st.tau_world = W[0], W[1]
-        st.f_world_low, st.tau_world_low = self._low[0].copy(), self._low[1].copy()
-        st.raw = np.concatenate((sample.force, sample.torque))
+        st.f_world, st.tau_world, st.f_world_low, st.tau_world_low = W
+        st.raw_force, st.raw_torque = sample.force, sample.torque
         st.seq = sample.seq
         return st

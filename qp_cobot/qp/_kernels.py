@@ -130,30 +130,13 @@ def pose_feedback(p_target, R_target, p, R, gains, ff, err, v):
         v[i] = ff[i] + gains[i] * err[i]
 
 
-def warm_up() -> None:
-    """Compile (or load from cache) every kernel once."""
-    z = np.zeros(2)
-    joint_box(z, z, 0.01, -np.ones(2), np.ones(2), np.ones(2), np.ones(2), 0.1,
-              z.copy(), z.copy(), z.copy(), z.copy())
-    add_weighted_normal(np.zeros((2, 2)), np.zeros(2), np.eye(2), np.ones(2), z)
-    z3 = np.zeros(3)
-    pose_feedback(z3, np.eye(3), z3, np.eye(3), np.ones(6), np.zeros(6), np.zeros(6),
-                  np.zeros(6))
-    z6 = np.zeros(6)
-    frame_posture_normal(np.zeros((2, 2)), np.zeros(2), np.zeros((6, 2)), z3, np.eye(3), True,
-                         z3, np.eye(3), z6, z6, np.ones(6), True, z, z, 1.0, z, 0.01,
-                         np.zeros(6), np.zeros(6), np.zeros(2))
-    compensate_wrench(z3, z3, np.eye(3), z3, np.zeros(6), z3, np.zeros((2, 3)), 0.1, False,
-                      np.zeros((2, 3)))
-
-
 @numba.njit(cache=True, fastmath=False)
-def compensate_wrench(f_s, tau_s, R, com_s, offset6, mg_world, low, k, started, out):
+def compensate_wrench(f_s, tau_s, R, com_s, offset6, mg_world, low_prev, k, started, out):
     """Gravity compensation (3.5)–(3.6) and low-pass (4.1), sensor → world.
 
     out[0] = R (f_s − F0) − m g_world,  out[1] = R (τ_s − T0) − r_world × m g_world with
-    r_world = R c_s; low ← low + k (out − low) (low = out on the first sample).
-    Returns False when the sample holds NaN/inf (nothing is written then).
+    r_world = R c_s;  out[2:4] = low_prev + k (out[0:2] − low_prev)  (= out[0:2] on the
+    first sample). Returns False when the sample holds NaN/inf (nothing is written then).
     """
     for i in range(3):
         if not (math.isfinite(f_s[i]) and math.isfinite(tau_s[i])):
@@ -176,9 +159,9 @@ def compensate_wrench(f_s, tau_s, R, com_s, offset6, mg_world, low, k, started, 
     for i in range(2):
         for j in range(3):
             if started:
-                low[i, j] += k * (out[i, j] - low[i, j])
+                out[2 + i, j] = low_prev[i, j] + k * (out[i, j] - low_prev[i, j])
             else:
-                low[i, j] = out[i, j]
+                out[2 + i, j] = out[i, j]
     return True
 
 
@@ -221,3 +204,46 @@ def frame_posture_normal(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
         if not math.isfinite(f[i]):
             ok = False
     return ok
+
+
+@numba.njit(cache=True, fastmath=False)
+def speed2(J, dq) -> float:
+    """‖J[:3] q̇‖² — the squared linear speed of a frame (world-aligned Jacobian)."""
+    s = 0.0
+    for r in range(3):
+        v = 0.0
+        for j in range(J.shape[1]):
+            v += J[r, j] * dq[j]
+        s += v * v
+    return s
+
+
+@numba.njit(cache=True, fastmath=False)
+def stack_bounds(lb, ub, lo, hi, bl, bu):
+    """bl = [lb; lo], bu = [ub; hi] (simple bounds first, then rows: DAQP's layout)."""
+    n = lb.shape[0]
+    for i in range(n):
+        bl[i] = lb[i]
+        bu[i] = ub[i]
+    for i in range(lo.shape[0]):
+        bl[n + i] = lo[i]
+        bu[n + i] = hi[i]
+
+
+def warm_up() -> None:
+    """Compile (or load from cache) every kernel once."""
+    z = np.zeros(2)
+    joint_box(z, z, 0.01, -np.ones(2), np.ones(2), np.ones(2), np.ones(2), 0.1,
+              z.copy(), z.copy(), z.copy(), z.copy())
+    add_weighted_normal(np.zeros((2, 2)), np.zeros(2), np.eye(2), np.ones(2), z)
+    z3 = np.zeros(3)
+    pose_feedback(z3, np.eye(3), z3, np.eye(3), np.ones(6), np.zeros(6), np.zeros(6),
+                  np.zeros(6))
+    z6 = np.zeros(6)
+    speed2(np.zeros((6, 2)), z)
+    stack_bounds(z, z, z, z, np.zeros(4), np.zeros(4))
+    frame_posture_normal(np.zeros((2, 2)), np.zeros(2), np.zeros((6, 2)), z3, np.eye(3), True,
+                         z3, np.eye(3), z6, z6, np.ones(6), True, z, z, 1.0, z, 0.01,
+                         np.zeros(6), np.zeros(6), np.zeros(2))
+    compensate_wrench(z3, z3, np.eye(3), z3, np.zeros(6), z3, np.zeros((2, 3)), 0.1, False,
+                      np.zeros((4, 3)))

@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from ._kernels import speed2 as _speed2
+
 from ..robot_model import RobotModel
 
 INF = 1e30   # DAQP treats |b| ≥ 1e30 as unbounded
@@ -272,8 +274,7 @@ class TcpSpeedLimit(Limit):
         return self.exceeds(dq)
 
     def exceeds(self, dq) -> bool:
-        v = self.Jv @ dq
-        self.speed = math.sqrt(v @ v)
+        self.speed = math.sqrt(_speed2(self.Jv, dq))
         return self.speed > self.v_max * (1.0 + 1e-12)
 
     def blend(self, dq_in: np.ndarray, dq_out: np.ndarray) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._kernels import stack_bounds as _stack_bounds
 from .limits import INF
 
 
@@ -52,6 +53,7 @@ class DaqpSolver(QPSolver):
         else:
             self._solve = daqp.solve
         self._sense: dict[int, np.ndarray] = {}
+        self._buf: dict[int, tuple] = {}
         self._A0: dict[int, np.ndarray] = {}
 
     def solve(self, H, f, lb, ub, A, lo, hi):
@@ -62,8 +64,12 @@ class DaqpSolver(QPSolver):
                 A = self._A0[n] = np.zeros((0, n))
             bu, bl = ub, lb
         else:
-            bu = np.concatenate((ub, hi))
-            bl = np.concatenate((lb, lo))
+            m = n + A.shape[0]
+            buf = self._buf.get(m)
+            if buf is None:
+                buf = self._buf[m] = (np.empty(m), np.empty(m))
+            bl, bu = buf
+            _stack_bounds(lb, ub, lo, hi, bl, bu)
         sense = self._sense.get(len(bu))
         if sense is None:
             sense = self._sense[len(bu)] = np.zeros(len(bu), dtype=np.int32)
