@@ -16,9 +16,8 @@ import math
 
 import numpy as np
 
-from ._kernels import speed2 as _speed2
-
 from ..robot_model import RobotModel
+from ._kernels import speed2 as _speed2
 
 INF = 1e30   # DAQP treats |b| ≥ 1e30 as unbounded
 
