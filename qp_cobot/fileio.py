@@ -8,6 +8,8 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 
 def atomic_write_text(path: Path | str, text: str,
                       check: Callable[[Path], None] | None = None) -> Path:
@@ -42,16 +44,14 @@ def atomic_write_text(path: Path | str, text: str,
 
 
 def json_safe(x):
-    """JSON-safe copy: NaN/inf → None, numpy scalars/arrays → Python numbers/lists."""
+    """JSON-safe copy: NaN/inf → None, numpy arrays → lists, numpy scalars → Python."""
     if isinstance(x, dict):
         return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [json_safe(v) for v in x]
-    if hasattr(x, "tolist") and not hasattr(x, "item"):
-        x = x.tolist()
-    elif hasattr(x, "tolist") and getattr(x, "ndim", 0) > 0:
+    if isinstance(x, np.ndarray):
         return json_safe(x.tolist())
-    elif hasattr(x, "item"):
+    if isinstance(x, np.generic):
         x = x.item()
     if isinstance(x, float) and not math.isfinite(x):
         return None

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from ..config import TASKS_DIR
+from ..fileio import json_safe
 
 
 def _progress(msg: str) -> None:
@@ -39,7 +40,6 @@ def cmd_buttons(args) -> int:
     from ..program import ProgramError
     from ..scenarios.buttons import (
         PEAK_LIMIT_N,
-        _clean,
         plot_button,
         run_buttons,
         write_reports,
@@ -78,7 +78,7 @@ def cmd_buttons(args) -> int:
               f"{fig['cycles']} cycles, {fig['limit_violations']} limit violations, "
               f"{fig['wall_time_s']:.1f} s")
     if args.json:
-        print(json.dumps(_clean(fig)))
+        print(json.dumps(json_safe(fig)))
     ok = (fig["buttons_passed"] == fig["buttons"] and fig["peak_force_n"] <= PEAK_LIMIT_N
           and fig["limit_violations"] == 0 and fig["status"] == "done")
     return 0 if ok else 1

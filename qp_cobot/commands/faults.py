@@ -21,7 +21,7 @@ def _progress(msg: str) -> None:
 
 
 def cmd_faults(args) -> int:
-    from ..commands.guide import _clean
+    from ..fileio import json_safe
     from ..scenarios.faults import ALL_FAULTS, run_fault_table
 
     faults = ALL_FAULTS if not args.only else tuple(x.strip() for x in args.only.split(","))
@@ -51,7 +51,7 @@ def cmd_faults(args) -> int:
     n_ok = sum(f["passed"] for f in table["faults"])
     _progress(f"  {n_ok}/{len(table['faults'])} faults passed")
     if args.json:
-        print(json.dumps(_clean(table)))
+        print(json.dumps(json_safe(table)))
     return 0 if table["all_passed"] else 1
 
 

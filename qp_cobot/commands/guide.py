@@ -14,25 +14,13 @@ apply); ``--plot DIR`` writes the seed-like PNG plots.
 from __future__ import annotations
 
 import json
-import math
 import sys
+
+from ..fileio import json_safe
 
 
 def _progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def _clean(x):
-    """JSON-safe: NaN/inf → None, numpy → Python."""
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if hasattr(x, "item"):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def _real_session(args) -> int:
@@ -76,7 +64,7 @@ def _real_session(args) -> int:
          "nan_commands": res.nan_commands, "overruns": res.overruns}
     _progress(f"  {res.cycles} cycles, status {res.status} ({res.reason})")
     if args.json:
-        print(json.dumps(_clean(f)))
+        print(json.dumps(json_safe(f)))
     return 0 if res.status == "done" and res.limit_violations == 0 else 1
 
 
@@ -110,7 +98,7 @@ def cmd_guide(args) -> int:
         for p in plot_guiding(run, args.plot):
             _progress(f"  plot: {p}")
     if args.json:
-        print(json.dumps(_clean(f)))
+        print(json.dumps(json_safe(f)))
     ok = run.result.status == "done" and run.result.limit_violations == 0
     return 0 if ok else 1
 

@@ -18,9 +18,10 @@ import sys
 
 
 def cmd_learn(args) -> int:
+    from ..fileio import json_safe
     from ..program import ProgramError
     from ..runtime import SkillError
-    from ..scenarios.haptic import PhaseError, _jsonable_deep, run_learn, summary_table
+    from ..scenarios.haptic import PhaseError, run_learn, summary_table
     from ..trajectory import TrajectoryError
 
     try:
@@ -38,7 +39,7 @@ def cmd_learn(args) -> int:
     for p in fig.get("plots", []):
         print(f"qp-cobot learn:   plot: {p}", file=sys.stderr)
     if args.json:
-        print(json.dumps(_jsonable_deep(fig)))
+        print(json.dumps(json_safe(fig)))
     return 0
 
 

@@ -37,6 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..config import RobotConfig, load_robot_config
+from ..fileio import json_safe
 from ..program import Program, Waypoint, load_program, save_program
 from ..robot_model import RobotModel
 from ..runtime import RunResult, Runtime, Skill
@@ -432,7 +433,7 @@ def write_reports(run: ButtonsRun, out_dir: str | Path) -> list[Path]:
     stem = f"buttons_{run.robot}"
     js = out / f"{stem}.json"
     doc = {"figures": run.figures(), "buttons": [asdict(r) for r in run.reports]}
-    js.write_text(json.dumps(_clean(doc), indent=2) + "\n")
+    js.write_text(json.dumps(json_safe(doc), indent=2) + "\n")
     cs = out / f"{stem}.csv"
     rows = [r.row() for r in run.reports]
     with cs.open("w", newline="") as fh:
@@ -441,18 +442,6 @@ def write_reports(run: ButtonsRun, out_dir: str | Path) -> list[Path]:
         for r in rows:
             w.writerow(r)
     return [js, cs]
-
-
-def _clean(x):
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if hasattr(x, "item"):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def plot_button(run: ButtonsRun, k: int, out_dir: str | Path) -> Path:

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import TASKS_DIR, load_robot_config
+from ..fileio import json_safe
 from ..robot_model import RobotModel
 from ..runtime import Runtime
 from ..sim.backend import SimBackend
@@ -603,19 +604,7 @@ def run_demo(json_out: bool = False, stiffness=None, stiffness_sweep: bool = Fal
     if json_out:
         import json
 
-        print(json.dumps(_jsonable_deep(fig)))
+        print(json.dumps(json_safe(fig)))
     return fig
 
 
-def _jsonable_deep(x):
-    if isinstance(x, dict):
-        return {k: _jsonable_deep(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable_deep(v) for v in x]
-    if isinstance(x, (np.floating, np.integer)):
-        x = x.item()
-    if isinstance(x, np.ndarray):
-        return _jsonable_deep(x.tolist())
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
