@@ -95,6 +95,44 @@ class Skill:
         return {}
 
 
+class WrappedSkill(Skill):
+    """A skill around another one (a simulated operator, a recorder, a fault): forwards
+    setup/start/metrics and any other attribute; subclasses add ``before(ctx)`` and
+    ``after(ctx, status) -> status`` around the inner skill's update."""
+
+    def __init__(self, skill: Skill, name: str | None = None):
+        self.skill = skill
+        self.name = name or skill.name
+
+    def setup(self, model):
+        return self.skill.setup(model)
+
+    def start(self, ctx) -> None:
+        self.skill.start(ctx)
+
+    def before(self, ctx) -> None:
+        """Called before the inner skill's update."""
+
+    def after(self, ctx, status: SkillStatus) -> SkillStatus:
+        """Called after it; may change the status."""
+        return status
+
+    def update(self, ctx) -> SkillStatus:
+        self.before(ctx)
+        return self.after(ctx, self.skill.update(ctx))
+
+    def metrics(self) -> dict:
+        return self.skill.metrics()
+
+    def __getattr__(self, name):
+        if name.startswith("__") or name == "skill":
+            raise AttributeError(name)
+        return getattr(self.skill, name)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.skill!r})"
+
+
 @dataclass
 class RunResult:
     status: str                        # 'done' | 'stopped' | 'timeout'

@@ -40,7 +40,7 @@ from ..config import RobotConfig, load_robot_config
 from ..fileio import json_safe
 from ..program import Program, Waypoint, load_program, save_program
 from ..robot_model import RobotModel
-from ..runtime import RunResult, Runtime, Skill
+from ..runtime import RunResult, Runtime, Skill, WrappedSkill
 from ..sim import SimBackend
 from ..sim.buttons import (
     BUTTON_PANEL_SCENE,
@@ -273,30 +273,16 @@ def teach_program(rt: Runtime, backend: SimBackend, cfg: RobotConfig, model: Rob
 
 
 # ---------------------------------------------------------------------- reproduction
-class _Observed(Skill):
+class _Observed(WrappedSkill):
     """Runs a skill and calls ``probe(ctx)`` after each update (evaluation only)."""
 
     def __init__(self, skill: Skill, probe: Callable):
-        self.skill = skill
+        super().__init__(skill)
         self.probe = probe
-        self.name = skill.name
 
-    def setup(self, model):
-        return self.skill.setup(model)
-
-    def start(self, ctx):
-        self.skill.start(ctx)
-
-    def update(self, ctx):
-        status = self.skill.update(ctx)
+    def after(self, ctx, status):
         self.probe(ctx)
         return status
-
-    def metrics(self):
-        return self.skill.metrics()
-
-    def __repr__(self) -> str:
-        return f"_Observed({self.skill!r})"
 
 
 def press_button(rt: Runtime, panel: ButtonPanel, i: int, wp: Waypoint,

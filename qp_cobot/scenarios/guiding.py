@@ -40,7 +40,7 @@ import pinocchio as pin
 
 from ..config import RobotConfig, load_robot_config
 from ..robot_model import RobotModel
-from ..runtime import RunResult, Runtime, SkillStatus
+from ..runtime import RunResult, Runtime
 from ..sim import SimBackend
 from ..sim.operator import (
     Do,
@@ -262,13 +262,8 @@ class _OperatorOnStep:
 class _UntilOperatorDone(OperatedSkill):
     """OperatedSkill whose operator is stepped elsewhere (bcap-sim's on_step)."""
 
-    def update(self, ctx):
-        status = self.skill.update(ctx)
-        if self.on_cycle is not None:
-            self.on_cycle(ctx)
-        if status is SkillStatus.RUNNING and self.operator.done:
-            return SkillStatus.DONE
-        return status
+    def before(self, ctx):
+        pass
 
 
 def run_guiding(robot: str, scenario: str, seed: int = 0, solver: str = "daqp",

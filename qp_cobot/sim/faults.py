@@ -44,7 +44,7 @@ import numpy as np
 from ..backends.base import Backend, BackendError, JointState, WrenchSample
 from ..qp import decelerate
 from ..qp.limits import Limit
-from ..runtime import Skill
+from ..runtime import Skill, WrappedSkill
 
 FAULTS = ("nan", "frozen", "spike", "dropout", "disconnect", "stall", "force_cap")
 
@@ -217,30 +217,21 @@ class _Contradiction(Limit):
         return "Contradiction()"
 
 
-class InfeasibleAt(Skill):
+class InfeasibleAt(WrappedSkill):
     """Runs ``skill``; at cycle ``onset`` adds a contradictory limit → InfeasibleQP."""
 
     def __init__(self, skill: Skill, onset: int):
-        self.skill = skill
+        super().__init__(skill, name=f"infeasible_at[{skill.name}]")
         self.onset = int(onset)
         self.fault_cycle: int | None = None
-        self.name = f"infeasible_at[{skill.name}]"
 
-    def setup(self, model):
-        return self.skill.setup(model)
-
-    def start(self, ctx):
-        self.skill.start(ctx)
-
-    def update(self, ctx):
-        status = self.skill.update(ctx)
+    def after(self, ctx, status):
         if ctx.k >= self.onset and self.fault_cycle is None:
             ctx.controller.add_limit(_Contradiction())
             self.fault_cycle = ctx.k
         return status
 
-    def metrics(self):
-        return self.skill.metrics()
-
     def __repr__(self) -> str:
         return f"InfeasibleAt({self.skill!r}, cycle {self.onset})"
+
+

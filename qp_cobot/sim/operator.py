@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from ..runtime import CycleContext, Skill, SkillStatus
+from ..runtime import CycleContext, Skill, SkillStatus, WrappedSkill
 from ..trajectory import JointPTP
 
 
@@ -506,34 +506,27 @@ def _saturate(x: np.ndarray, x_max: float) -> np.ndarray:
     return x if n <= x_max or n == 0.0 else x * (x_max / n)
 
 
-class OperatedSkill(Skill):
+class OperatedSkill(WrappedSkill):
     """Runs ``operator.step(t)`` each cycle before ``skill.update``; DONE when the
     operator's script is over. ``on_cycle(ctx)`` (optional) is called after the update
     (evaluation recorders)."""
 
     def __init__(self, skill: Skill, operator: SimOperator, on_cycle: Callable | None = None):
-        self.skill = skill
+        super().__init__(skill, name=f"operated[{skill.name}]")
         self.operator = operator
         self.on_cycle = on_cycle
-        self.name = f"operated[{skill.name}]"
 
-    def setup(self, model):
-        return self.skill.setup(model)
-
-    def start(self, ctx: CycleContext) -> None:
-        self.skill.start(ctx)
-
-    def update(self, ctx: CycleContext) -> SkillStatus:
+    def before(self, ctx: CycleContext) -> None:
         self.operator.step(ctx.t)
-        status = self.skill.update(ctx)
+
+    def after(self, ctx: CycleContext, status: SkillStatus) -> SkillStatus:
         if self.on_cycle is not None:
             self.on_cycle(ctx)
         if status is SkillStatus.RUNNING and self.operator.done:
             return SkillStatus.DONE
         return status
 
-    def metrics(self) -> dict:
-        return self.skill.metrics()
-
     def __repr__(self) -> str:
         return f"OperatedSkill({self.skill!r}, {self.operator!r})"
+
+

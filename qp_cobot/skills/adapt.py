@@ -50,7 +50,7 @@ from scipy.interpolate import make_interp_spline, make_splrep
 from scipy.spatial.transform import Rotation
 
 from ..qp import FrameTask
-from ..runtime import Skill, SkillError, SkillStatus
+from ..runtime import Skill, SkillError, SkillStatus, WrappedSkill
 from ..trajectory import CartesianPTP, TrajectoryError
 
 
@@ -745,27 +745,16 @@ class LateralOperator:
         self.backend.apply_wrench(f)
 
 
-class HookedSkill(Skill):
+class HookedSkill(WrappedSkill):
     """Runs ``hook(ctx)`` (a simulated operator, a recorder) before each update of
     ``skill``."""
 
     def __init__(self, skill: Skill, *hooks):
-        self.skill, self.hooks = skill, [h for h in hooks if h is not None]
-        self.name = skill.name
+        super().__init__(skill)
+        self.hooks = [h for h in hooks if h is not None]
 
-    def setup(self, model):
-        return self.skill.setup(model)
-
-    def start(self, ctx):
-        self.skill.start(ctx)
-
-    def update(self, ctx):
+    def before(self, ctx):
         for h in self.hooks:
             h(ctx)
-        return self.skill.update(ctx)
 
-    def metrics(self):
-        return self.skill.metrics()
 
-    def __repr__(self) -> str:
-        return f"HookedSkill({self.skill!r})"
