@@ -107,7 +107,6 @@ class JointPositionLimit(Limit):
         self._sign2 = np.r_[-np.ones(n), np.ones(n)]
         self._lim2 = np.r_[self.q_max, -self.q_min]
         self._dt = None
-        self._free = (None, None)
 
     def _constants(self, dt):
         if self._dt != dt:
@@ -116,25 +115,10 @@ class JointPositionLimit(Limit):
             u = a * dt
             self._u2 = np.r_[u, u]                       # [rad/s] per-cycle speed change
             self._c8 = 8.0 / (self._u2 * dt)             # [1/rad]
-            self._d_far = np.full(len(self._u2), np.inf)   # see set_far_speed
-
-    def set_far_speed(self, v_max: np.ndarray) -> None:
-        """Declare the velocity limit, so joints farther than its braking distance skip
-        the bound computation (the velocity limit dominates there)."""
-        v2 = np.r_[v_max, v_max]
-        self._constants(self._dt or 1.0)
-        K = np.floor(v2 / self._u2)
-        self._d_far = self._dt * (K + 1) * (v2 - 0.5 * K * self._u2)
-        self._v_far = v2
 
     def bounds(self, model, q, dq_prev, dt):
-        if self._dt != dt:
-            self._constants(dt)
-            if hasattr(self, "_v_far"):
-                self.set_far_speed(self._v_far[: len(self.q_max)])
+        self._constants(dt)
         d2 = self._lim2 + self._sign2 * q[self._idx2]       # [rad] [d_up; d_lo], ≥ 0 inside
-        if (d2 - self._d_far).min() > 0.0:
-            return self._free
         K = np.floor(0.5 * (np.sqrt(1.0 + self._c8 * np.maximum(d2, 0.0)) - 1.0))
         b = d2 / ((K + 1.0) * dt) + 0.5 * K * self._u2
         n = len(self.q_max)
