@@ -46,7 +46,12 @@ BOX_LEN = 0.18          # [m] profile length
 BOX_HALF_W = 0.04       # [m] half width (y)
 THICK = 0.02            # [m] thickness of each piece
 DEFAULT_STIFFNESS = 20000.0   # [N/m]
-IMPEDANCE = 0.95        # MuJoCo solimp d (constant): softness mixing
+IMPEDANCE = 0.5         # MuJoCo solimp d (constant): softness mixing. The constraint's
+#   normal dynamics are a_c = (1 − d) a0 + d aref: as if the tool's normal inertia were
+#   1/(1 − d) times its own, on a spring of the static stiffness. d = 0.95 (×20) put the
+#   loaded ball's normal resonance at ≈ 1.9 Hz with damping ratio ≈ 0.05 (the waviness
+#   and steps excite it at ≈ 1 Hz at 18 mm/s: 5.7 N RMS force error in reproduction);
+#   d = 0.5 (×2) keeps it close to a physical contact of that stiffness.
 
 
 def _ramp(x: np.ndarray, x0: float, w: float) -> np.ndarray:

@@ -26,6 +26,10 @@ from ..runtime import SkillError
 from ..trajectory import JointPTP, TrajectoryError
 from .adapt import AdaptError, ContactParams, ContactPath, path_segments, segment_labels
 
+#: [1/s] K_n of the reproduction (default params): the learned path is where F_des was
+#: measured, so its depth along z_task is fed back (stiff) beside the force law (4.4)
+REPRO_NORMAL_POS_GAIN = 30.0
+
 
 class ReproduceError(AdaptError):
     """Reproduction input that cannot be run (Time ≤ 0/NaN, infeasible Time, IK failure)."""
@@ -119,13 +123,17 @@ class ReproducePath(ContactPath):
     """Run ``path`` in contact with s(t) timed by ruckig to ``times`` [s] per segment.
 
     ``v_max`` [m/s], ``a_max`` [m/s²], ``j_max`` [m/s³]: bounds on ṡ, s̈, s⃛ of the
-    ruckig profiles (a Time too short for them raises :class:`ReproduceError`)."""
+    ruckig profiles (a Time too short for them raises :class:`ReproduceError`).
+    Default ``params``: :class:`ContactParams` with ``normal_pos_gain`` =
+    :data:`REPRO_NORMAL_POS_GAIN` (the learned path's depth fed back beside the force)."""
 
     name = "reproduce"
 
     def __init__(self, path, times, params: ContactParams | None = None, forces=None,
                  v_max: float = 0.2, a_max: float = 1.0, j_max: float = 20.0,
                  force_cap_n: float = 40.0):
+        if params is None:
+            params = ContactParams(normal_pos_gain=REPRO_NORMAL_POS_GAIN)
         super().__init__(path, params, forces, force_cap_n)
         labels = segment_labels(path)
         self.times = segment_times(list(times), len(self.segments), labels)
