@@ -418,6 +418,15 @@ class StaticWrenchMeasurement(Skill):
 # --------------------------------------------------------------------------- pose sets
 
 
+def _pose_box(cfg, q_center, wrist_span, arm_span, margin) -> tuple[np.ndarray, np.ndarray]:
+    """[lo, hi] [rad] for random poses: ± ``wrist_span`` on the last three joints, ± ``arm_span``
+    on the others, around ``q_center`` (default home), ``margin`` inside the joint limits."""
+    qc = np.asarray(cfg.home if q_center is None else q_center, float)
+    span = np.full(cfg.nq, float(arm_span))
+    span[-3:] = wrist_span
+    return (np.maximum(cfg.q_min + margin, qc - span), np.minimum(cfg.q_max - margin, qc + span))
+
+
 def plan_pose_set(model, n: int = 10, seed: int = 0, q_center: np.ndarray | None = None,
                   wrist_span: Sequence[float] = (1.2, 1.2, 2.5), arm_span: float = 0.0,
                   n_candidates: int = 400, min_sensor_height: float = 0.15,
@@ -432,11 +441,8 @@ def plan_pose_set(model, n: int = 10, seed: int = 0, q_center: np.ndarray | None
     """
     cfg = model.cfg
     rng = np.random.default_rng(seed)
+    lo, hi = _pose_box(cfg, q_center, wrist_span, arm_span, margin)
     qc = np.asarray(cfg.home if q_center is None else q_center, float)
-    span = np.full(cfg.nq, float(arm_span))
-    span[-3:] = wrist_span
-    lo = np.maximum(cfg.q_min + margin, qc - span)
-    hi = np.minimum(cfg.q_max - margin, qc + span)
     cands, Rs = [qc], [model.fk(qc, "sensor")[:3, :3]]
     while len(cands) < n_candidates:
         q = rng.uniform(lo, hi)
@@ -473,11 +479,7 @@ def random_static_poses(model, n: int = 20, seed: int = 1, q_center: np.ndarray 
     [rad] (max-norm) away from every pose in ``avoid``."""
     cfg = model.cfg
     rng = np.random.default_rng(seed)
-    qc = np.asarray(cfg.home if q_center is None else q_center, float)
-    span = np.full(cfg.nq, float(arm_span))
-    span[-3:] = wrist_span
-    lo = np.maximum(cfg.q_min + margin, qc - span)
-    hi = np.minimum(cfg.q_max - margin, qc + span)
+    lo, hi = _pose_box(cfg, q_center, wrist_span, arm_span, margin)
     out: list[np.ndarray] = []
     while len(out) < n:
         q = rng.uniform(lo, hi)

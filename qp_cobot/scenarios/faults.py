@@ -176,6 +176,17 @@ def _passed(o: FaultOutcome) -> bool:
     return ok
 
 
+def _setup(robot, name, workdir):
+    """Config, model, a taught program saved in ``workdir`` (its path and text) for one fault."""
+    cfg = load_robot_config(robot)
+    model = RobotModel(cfg)
+    work = Path(workdir or tempfile.mkdtemp(prefix="qp_cobot_faults_"))
+    work.mkdir(parents=True, exist_ok=True)
+    taught = _taught_program(cfg, model)
+    ppath = save_program(taught, work / f"{cfg.name}_{name}.json", robot=cfg)
+    return cfg, model, taught, ppath, ppath.read_text()
+
+
 def run_motion_fault(name: str, robot: str = "ur5", workdir: str | Path | None = None,
                      seed: int = 0, log: bool = True, backend: str = "sim",
                      slave_timeout: float = 0.016) -> FaultOutcome:
@@ -190,13 +201,7 @@ def run_motion_fault(name: str, robot: str = "ur5", workdir: str | Path | None =
         raise ValueError(f"fault table backend {backend!r}: 'sim' or 'bcap-sim'")
     if name not in MOTION_FAULTS:
         raise ValueError(f"unknown motion fault {name!r}; choose one of {MOTION_FAULTS}")
-    cfg = load_robot_config(robot)
-    model = RobotModel(cfg)
-    work = Path(workdir or tempfile.mkdtemp(prefix="qp_cobot_faults_"))
-    work.mkdir(parents=True, exist_ok=True)
-    taught = _taught_program(cfg, model)
-    ppath = save_program(taught, work / f"{cfg.name}_{name}.json", robot=cfg)
-    text = ppath.read_text()
+    cfg, model, taught, ppath, text = _setup(robot, name, workdir)
 
     dt = cfg.period
     onset = round(ONSET_S / dt)
@@ -228,7 +233,7 @@ def run_motion_fault(name: str, robot: str = "ur5", workdir: str | Path | None =
         f_onset = 5 if name == "force_cap" else onset      # the force needs time to build up
         faulty = be = FaultyBackend(inner, _INJECT[name], f_onset, seed=seed,
                                     cap_n=FORCE_CAP_N, world=sim, cut=cut)
-    log_path = work / f"{cfg.name}_{backend}_{name}.mcap" if log else None
+    log_path = ppath.parent / f"{cfg.name}_{backend}_{name}.mcap" if log else None
     # overrun threshold for the stall: one period, but at least STALL_DETECT_S — lock-step
     # runs on a shared machine see occasional 2–5 ms cycles (VS-087: 2 ms period; through
     # bcap-sim the work includes an @FT round trip): still half the 20 ms stall
@@ -315,13 +320,7 @@ def run_file_fault(name: str, robot: str = "ur5", workdir: str | Path | None = N
                    ) -> FaultOutcome:
     """A malformed program file / robot config: the load fails before any motion; the taught
     program on disk is untouched (a refused save leaves it too)."""
-    cfg = load_robot_config(robot)
-    model = RobotModel(cfg)
-    work = Path(workdir or tempfile.mkdtemp(prefix="qp_cobot_faults_"))
-    work.mkdir(parents=True, exist_ok=True)
-    taught = _taught_program(cfg, model)
-    ppath = save_program(taught, work / f"{cfg.name}_{name}.json", robot=cfg)
-    text = ppath.read_text()
+    cfg, model, taught, ppath, text = _setup(robot, name, workdir)
     reason = ""
     detected = None
     if name == "malformed_program":
@@ -329,7 +328,7 @@ def run_file_fault(name: str, robot: str = "ur5", workdir: str | Path | None = N
         d["waypoints"][1]["q"] = d["waypoints"][1]["q"][:2] + ["oops"]
         refused = []
         for kind, body in (("wrong type", json.dumps(d)), ("truncated", text[:-40])):
-            bad = work / f"{cfg.name}_bad_program_{kind.replace(' ', '_')}.json"
+            bad = ppath.parent / f"{cfg.name}_bad_program_{kind.replace(' ', '_')}.json"
             bad.write_text(body)
             try:
                 load_program(bad, robot=cfg)
@@ -349,7 +348,7 @@ def run_file_fault(name: str, robot: str = "ur5", workdir: str | Path | None = N
             reason += f"; save refused: ProgramError: {exc}"
     elif name == "malformed_config":
         src = resolve_robot_path(robot)
-        cdir = work / f"bad_{cfg.name}"
+        cdir = ppath.parent / f"bad_{cfg.name}"
         if cdir.exists():
             shutil.rmtree(cdir)
         shutil.copytree(src.parent, cdir)
