@@ -43,7 +43,6 @@ learned paths there); only finiteness is checked.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import re
@@ -261,7 +260,8 @@ class Program:
                 return w
         raise KeyError(f"no waypoint {name!r} in program {self.name or self.robot!r}")
 
-    def to_dict(self) -> dict:
+    def to_dict(self, phases: bool = True) -> dict:
+        """The program document (plain JSON types); ``phases=False`` leaves them out."""
         d = {"format": FORMAT, "version": VERSION, "robot": self.robot}
         if self.name:
             d["name"] = self.name
@@ -270,7 +270,7 @@ class Program:
         d["waypoints"] = [w.to_dict() for w in self.waypoints]
         d["segments"] = [s.to_dict(self.waypoints[i].name, self.waypoints[i + 1].name)
                          for i, s in enumerate(self.segments)]
-        if self.phases:    # plain JSON types (numpy arrays → lists); NaN kept for the check
+        if phases and self.phases:    # numpy arrays → lists; NaN kept for the check
             d["phases"] = json.loads(json.dumps(self.phases, default=_json_default))
         return d
 
@@ -346,8 +346,19 @@ def program_from_dict(data, robot=None, model=None, pos_tol: float = POS_TOL,
     if ver != VERSION:
         raise ProgramError("version", f"unsupported format version {ver}; this qp_cobot "
                                       f"reads version {VERSION}")
-    _check_finite(data)
-    err = _schema_error(data)
+    phases = data.get("phases", {})
+    head = {k: v for k, v in data.items() if k != "phases"}
+    _check_finite(head)
+    try:        # the phases (bulk data): copied and checked finite in one C pass
+        phases = json.loads(json.dumps(phases, allow_nan=False))
+    except ValueError:
+        _check_finite(phases, ("phases",))      # names the field
+        raise
+    except TypeError as exc:
+        raise ProgramError("phases", f"not plain JSON data: {exc}") from None
+    err = _schema_error(dict(head, phases={k: {} if isinstance(v, dict) else v
+                                           for k, v in phases.items()}
+                             if isinstance(phases, dict) else phases))
     if err is not None:
         raise err
 
@@ -401,7 +412,7 @@ def program_from_dict(data, robot=None, model=None, pos_tol: float = POS_TOL,
 
     prog = Program(robot=data["robot"], waypoints=wps, segments=segs,
                    name=data.get("name", ""), description=data.get("description", ""),
-                   phases=copy.deepcopy(data.get("phases", {})))
+                   phases=phases)
     if robot is not None:
         check_program_for_robot(prog, robot, model, pos_tol, rot_tol)
     return prog
@@ -507,11 +518,31 @@ def _json_default(obj):
 def dumps_program(program: Program) -> str:
     """The file text of ``program`` (validated: a program that would not load is refused)."""
     # numpy → plain JSON types first (NaN kept), so a non-finite value is named by field
-    d = json.loads(json.dumps(program.to_dict(), default=_json_default))
+    d = json.loads(json.dumps(program.to_dict(phases=False), default=_json_default))
     _check_finite(d)
-    text = json.dumps(d, indent=2, allow_nan=False, ensure_ascii=False)
+    text = _compact_number_lists(json.dumps(d, indent=2, allow_nan=False,
+                                            ensure_ascii=False))
     program_from_dict(json.loads(text))
-    return _compact_number_lists(text) + "\n"
+    if not program.phases:
+        return text + "\n"
+    # the phases (bulk data): one line per phase, encoded and checked in one C pass
+    lines = []
+    for name, ph in program.phases.items():
+        if not isinstance(name, str):
+            raise ProgramError("phases", f"phase names must be strings, got {name!r}")
+        if not isinstance(ph, dict):
+            raise ProgramError(f"phases.{name}", f"must be an object, got "
+                                                 f"{type(ph).__name__}")
+        try:
+            body = json.dumps(ph, default=_json_default, allow_nan=False,
+                              ensure_ascii=False, separators=(",", ":"))
+        except ValueError:
+            _check_finite(json.loads(json.dumps(ph, default=_json_default)),
+                          ("phases", name))
+            raise
+        lines.append(f"    {json.dumps(name)}: {body}")
+    assert text.endswith("\n}")
+    return text[:-2] + ',\n  "phases": {\n' + ",\n".join(lines) + "\n  }\n}\n"
 
 
 

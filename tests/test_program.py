@@ -237,3 +237,21 @@ def test_crash_mid_write_keeps_old_file(tmp_path, ur5):
     assert len(load_program(path).waypoints) == 2
     leftovers = [p for p in tmp_path.iterdir() if p.name != "p.json"]
     assert all(p.name.startswith(".p.json.") for p in leftovers)   # a hidden temp at most
+
+
+def test_non_finite_phase_data_named_on_save_and_load(tmp_path, ur5):
+    p = _program(ur5)
+    p.phases["fit"] = {"knots": [0.0, float("nan"), 1.0]}
+    with pytest.raises(ProgramError, match=r"phases\.fit\.knots\[1\].*NaN"):
+        save_program(p, tmp_path / "bad.json")
+    assert not (tmp_path / "bad.json").exists()
+    doc = _program(ur5).to_dict()
+    doc["phases"]["exploration"]["rms_n"] = float("inf")
+    path = tmp_path / "inf.json"
+    path.write_text(json.dumps(doc))         # json writes Infinity
+    with pytest.raises(ProgramError, match=r"phases\.exploration\.rms_n.*Infinity"):
+        load_program(path)
+    doc["phases"]["exploration"] = [1, 2]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ProgramError, match=r"phases\.exploration"):
+        load_program(path)
