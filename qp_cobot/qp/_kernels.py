@@ -62,6 +62,31 @@ def joint_box(q, dq_prev, dt, q_min, q_max, v_max, a_max, recovery, lo, hi, plo,
 
 
 @numba.njit(cache=True, fastmath=False)
+def joint_box_packed(q, dq_prev, dt, P, recovery, out):
+    """:func:`joint_box` with the parameters packed (fewer arguments: each costs ~75 ns
+    of dispatch): P (4, n) = [q_min; q_max; v_max; a_max], out (4, n) = [lo; hi; plo; phi]."""
+    joint_box(q, dq_prev, dt, P[0], P[1], P[2], P[3], recovery, out[0], out[1], out[2],
+              out[3])
+
+
+@numba.njit(cache=True, fastmath=False)
+def lerp_ortho(F, i, a):
+    """Rotation from the table F (N, 3, 3) at fractional index i + a (0 ≤ a ≤ 1): linear
+    interpolation of neighbours, re-orthonormalised keeping x, then z ⟂ x, y = z × x."""
+    M = F[i] + a * (F[i + 1] - F[i])
+    x = M[:, 0] / math.sqrt(M[0, 0] ** 2 + M[1, 0] ** 2 + M[2, 0] ** 2)
+    z = M[:, 2] - x * (x[0] * M[0, 2] + x[1] * M[1, 2] + x[2] * M[2, 2])
+    z = z / math.sqrt(z[0] ** 2 + z[1] ** 2 + z[2] ** 2)
+    out = np.empty((3, 3))
+    out[:, 0] = x
+    out[0, 1] = z[1] * x[2] - z[2] * x[1]
+    out[1, 1] = z[2] * x[0] - z[0] * x[2]
+    out[2, 1] = z[0] * x[1] - z[1] * x[0]
+    out[:, 2] = z
+    return out
+
+
+@numba.njit(cache=True, fastmath=False)
 def add_weighted_normal(H, f, J, w2, v):
     """H += Jᵀ diag(w2) J;  f −= Jᵀ diag(w2) v   (one least-squares task ‖W(Jq̇ − v)‖²)."""
     m, n = J.shape
@@ -167,14 +192,15 @@ def compensate_wrench(f_s, tau_s, R, com_s, offset6, mg_world, low_prev, k, star
 
 @numba.njit(cache=True, fastmath=False)
 def frame_posture_normal(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
-                         use_posture, q_t, q, k_p, dq_ff_p, w2p, err, vf, vp):
+                         use_posture, q_t, q, k_p, dq_ff_p, w2p, diag, err, vf, vp):
     """Fused assembly of the standard pair of tasks (controller fast path):
 
     frame task (world-aligned, 6 rows):  vf = ff + gains ⊙ [p_t − p; log3(R_t Rᵀ)]
                                          (vf = ff without a target),
                                          H = Jᵀ W² J,  f = −Jᵀ W² vf;
     posture task (J = I):                vp = k_p (q_t − q) + dq_ff_p,
-                                         H_ii += w2p,  f −= w2p vp.
+                                         H_ii += w2p,  f −= w2p vp;
+    damping (J = I, v = 0):              H_ii += diag  (Σ w² of the damping tasks).
     H and f are overwritten. Returns False if any result is not finite.
     """
     if use_target:
@@ -200,6 +226,8 @@ def frame_posture_normal(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
             vp[i] = k_p * (q_t[i] - q[i]) + dq_ff_p[i]
             H[i, i] += w2p
             f[i] -= w2p * vp[i]
+    for i in range(n):
+        H[i, i] += diag
     for i in range(n):
         if not math.isfinite(f[i]):
             ok = False
@@ -235,6 +263,8 @@ def warm_up() -> None:
     z = np.zeros(2)
     joint_box(z, z, 0.01, -np.ones(2), np.ones(2), np.ones(2), np.ones(2), 0.1,
               z.copy(), z.copy(), z.copy(), z.copy())
+    joint_box_packed(z, z, 0.01, np.ones((4, 2)), 0.1, np.zeros((4, 2)))
+    lerp_ortho(np.stack((np.eye(3), np.eye(3))), 0, 0.5)
     add_weighted_normal(np.zeros((2, 2)), np.zeros(2), np.eye(2), np.ones(2), z)
     z3 = np.zeros(3)
     pose_feedback(z3, np.eye(3), z3, np.eye(3), np.ones(6), np.zeros(6), np.zeros(6),
@@ -243,7 +273,7 @@ def warm_up() -> None:
     speed2(np.zeros((6, 2)), z)
     stack_bounds(z, z, z, z, np.zeros(4), np.zeros(4))
     frame_posture_normal(np.zeros((2, 2)), np.zeros(2), np.zeros((6, 2)), z3, np.eye(3), True,
-                         z3, np.eye(3), z6, z6, np.ones(6), True, z, z, 1.0, z, 0.01,
+                         z3, np.eye(3), z6, z6, np.ones(6), True, z, z, 1.0, z, 0.01, 0.0,
                          np.zeros(6), np.zeros(6), np.zeros(2))
     compensate_wrench(z3, z3, np.eye(3), z3, np.zeros(6), z3, np.zeros((2, 3)), 0.1, False,
                       np.zeros((4, 3)))

@@ -133,9 +133,18 @@ class Controller:
         f = self._f
         jac = self._jac
         fused = self._fused
+        diag = 0.0                                # Σ w² of the J = I tasks
         if fused is not None:
-            # the standard frame + posture pair in one compiled call (same equations)
+            # the standard frame + posture pair (+ damping) in one compiled call
             i_f, ft, i_p, pt = fused
+            others = []
+            for i, task in self._others:
+                if task.zero_reference:          # damping: λ² on the diagonal only
+                    w = task.weight
+                    diag = diag + w * w
+                    jac[i] = None
+                else:
+                    others.append((i, task))
             if ft._fid is None:
                 ft._fid = model.frame_id(ft.frame)
             J = model.jacobian_world_aligned(ft._fid)
@@ -148,24 +157,24 @@ class Controller:
                                    ft._R_target if tgt else _I3, ft._gains, ft.twist_ff,
                                    ft.w2(6), True, pt.q_target, q, pt.gain,
                                    self._zero_n if pt.dq_ff is None else pt.dq_ff,
-                                   pt.weight * pt.weight, ft.error, vf, vp)
+                                   pt.weight * pt.weight, diag, ft.error, vf, vp)
                 pt.reference = vp
                 jac[i_p] = None
             else:
                 ok = _fused_normal(H, f, J, p, R, tgt, ft._p_target if tgt else _Z3,
                                    ft._R_target if tgt else _I3, ft._gains, ft.twist_ff,
-                                   ft.w2(6), False, q, q, 0.0, q, 0.0, ft.error, vf, vf)
+                                   ft.w2(6), False, q, q, 0.0, q, 0.0, diag, ft.error, vf,
+                                   vf)
             if not ok:
                 raise QPError("non-finite task data (NaN in a reference or the joint state?)")
             ft.reference = vf
             ft._J6 = J
             jac[i_f] = J
-            others = self._others
+            diag = 0.0                            # (added to H by the kernel)
         else:
             H.fill(0.0)
             f.fill(0.0)
             others = enumerate(self.tasks)
-        diag = 0.0                                # Σ w² of the J = I tasks
         generic_f = fused is None                 # f written by the generic loop?
         for i, task in others:
             if task.zero_reference:              # damping: λ² on the diagonal only
@@ -185,7 +194,8 @@ class Controller:
             else:
                 _add_normal(H, f, J, task.w2(len(v)), v)
                 jac[i] = J
-        self._Hdiag += diag
+        if diag:
+            self._Hdiag += diag
 
         # box: intersect in priority order, clipping lower-priority bounds into the box
         lo = hi = None
@@ -249,7 +259,7 @@ class Controller:
                         dq = c.blend(dq_in, dq)
                 status = "ok (tcp cap blended)"
             rows = rows_c
-        if not math.isfinite(dq @ dq):
+        if not math.isfinite(sum(dq.tolist())):     # (inf − inf = nan: caught too)
             raise QPError(f"{self.solver.name} returned a non-finite solution")
         self.dq = dq
         self._rows_used = list(rows)

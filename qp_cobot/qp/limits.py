@@ -154,23 +154,23 @@ class JointLimits(Limit):
     def __init__(self, q_min, q_max, v_max, a_max, recovery_speed: float = 0.1):
         super().__init__()
         from . import _kernels
-        self._kernel = _kernels.joint_box
-        self.q_min = np.ascontiguousarray(q_min, dtype=float)
-        self.q_max = np.ascontiguousarray(q_max, dtype=float)
-        self.v_max = np.ascontiguousarray(v_max, dtype=float)
-        self.a_max = np.ascontiguousarray(a_max, dtype=float)
+        self._kernel = _kernels.joint_box_packed
+        # parameters packed for the kernel; q_min, q_max, v_max, a_max are row views of it
+        self._P = np.array([np.broadcast_to(np.asarray(x, float), np.shape(q_max))
+                            for x in (q_min, q_max, v_max, a_max)])
+        self.q_min, self.q_max, self.v_max, self.a_max = self._P
         self.recovery_speed = float(recovery_speed)
         n = len(self.q_max)
-        self.lo, self.hi = np.zeros(n), np.zeros(n)
-        self.pos_lo, self.pos_hi = np.zeros(n), np.zeros(n)   # position bounds alone
+        self._out = np.zeros((4, n))
+        # the box, and the position bounds alone (row views of the kernel's output)
+        self.lo, self.hi, self.pos_lo, self.pos_hi = self._out
         self._dq_prev = np.zeros(n)
         self._dt = 1.0
 
     def bounds(self, model, q, dq_prev, dt):
         self._dq_prev = dq_prev
         self._dt = dt
-        self._kernel(q, dq_prev, dt, self.q_min, self.q_max, self.v_max, self.a_max,
-                     self.recovery_speed, self.lo, self.hi, self.pos_lo, self.pos_hi)
+        self._kernel(q, dq_prev, dt, self._P, self.recovery_speed, self._out)
         return self.lo, self.hi
 
     def describe(self, dq, tol=1e-7) -> str:
