@@ -49,12 +49,15 @@ the timed span. The libraries run interleaved — every cycle each library does 
 in a rotating order — with the garbage collector off, after a warm-up at the start pose
 (numba kernels of qp_cobot compiled, solvers' first calls done).
 
-Interleaving shares the machine's noise fairly, but each library then starts its cycle
-with caches its neighbours filled (mink with OSQP/Clarabel moves the most data): every
-cycle pays a cold-cache cost of tens of µs, which compresses the ratios. ``--block N``
-lets each library run N consecutive cycles per turn (still interleaved at N·dt): with
-N = 10 the median is the warm-cache cycle, the first cycle of each block the cold one
-(it shows in p90/p99).
+Interleaving shares the machine's noise fairly. By default each library runs a block of
+10 consecutive cycles per turn (``--block 10``; the order of the libraries rotates every
+block): with strict interleave (``--block 1``) each library starts every cycle with
+caches its neighbours filled (mink with OSQP/Clarabel moves the most data), a cold-cache
+cost of tens of µs per cycle that measures the neighbours more than the library and
+compresses the ratios. In a block the median is the warm-cache cycle a controller running
+alone on its core sees; the first cycle of each block is the cold one (it shows in
+p90/p99). The table (stderr with ``--json``) names the mode; run ``--block 1`` for the
+strict figures.
 
     python scripts/bench_peers.py [--robots ur5,panda] [--turns 1 | --cycles N]
                                   [--block N] [--libs qp_cobot,mink,placo]
@@ -586,7 +589,7 @@ def ratios(stats: dict[str, dict]) -> tuple[float | None, float | None]:
 
 def run_bench(robots=("ur5", "panda"), prob: Problem | None = None,
               libs=("qp_cobot", "mink", "placo"), mink_solver_list=None,
-              qp_cobot_task: str = "frame", block: int = 1, log=print) -> dict:
+              qp_cobot_task: str = "frame", block: int = 10, log=print) -> dict:
     """The whole benchmark; returns {robot: stats} plus the ratio entries (see module doc)."""
     prob = prob or Problem()
     result: dict = {}
@@ -607,14 +610,18 @@ def run_bench(robots=("ur5", "panda"), prob: Problem | None = None,
         r_mink[name], r_placo[name] = ratios(stats)
     result["ratio_mink_best_over_qp_cobot"] = r_mink
     result["ratio_placo_over_qp_cobot"] = r_placo
+    result["block"] = block
     return result
+
+
+DEFAULT_BLOCK = 10      # cycles per library turn (see the module docstring)
 
 
 def contract(result: dict) -> dict:
     """The CLI contract's JSON: per robot and library:solver the three figures, the ratios."""
     out = {}
     for robot, stats in result.items():
-        if robot.startswith("ratio_"):
+        if robot.startswith("ratio_") or robot == "block":
             continue
         out[robot] = {k: {"median_us": round(v["median_us"], 2),
                           "p99_us": round(v["p99_us"], 2),
@@ -664,7 +671,7 @@ def table(result: dict, prob: Problem, block: int = 1) -> str:
              f"{'[mm]':>9}  {'qp_cobot':>8}")
     lines += [hdr, units, "-" * len(hdr)]
     for robot, stats in result.items():
-        if robot.startswith("ratio_"):
+        if robot.startswith("ratio_") or robot == "block":
             continue
         ref = stats.get(REFERENCE, {}).get("median_us")
         for key, s in stats.items():
@@ -694,8 +701,9 @@ def main(argv=None) -> int:
                     help="comma-separated qpsolvers names for mink (default: all available)")
     ap.add_argument("--qp-cobot-task", choices=("frame", "se3"), default="frame",
                     help="qp_cobot's pose task: FrameTask (default) or SE3Task (mink's error)")
-    ap.add_argument("--block", type=int, default=1,
-                    help="consecutive cycles per library turn (default 1: strict interleave)")
+    ap.add_argument("--block", type=int, default=DEFAULT_BLOCK,
+                    help=f"consecutive cycles per library turn (default {DEFAULT_BLOCK}; "
+                         f"1: strict interleave)")
     ap.add_argument("--json", action="store_true",
                     help="table on stderr, one JSON object as the last stdout line")
     args = ap.parse_args(argv)
