@@ -1,12 +1,16 @@
 """Per-cycle run log in MCAP, JSON-encoded (opens in Foxglove as is).
 
-A run log holds two topics:
+A run log holds up to three topics:
   * ``/meta``  – one message at the start: robot name, joint names, control period [s]
     and whatever the caller adds (``meta``);
   * ``/cycle`` – one message per control cycle with the fields given to
     :meth:`RunLog.record`: ``t`` [s] (controller clock) and e.g. ``q`` [rad], ``dq``
     [rad/s], ``wrench_raw`` / ``wrench_comp`` [N; N·m], ``command``, ``skill``,
-    ``residuals`` (task name → residual), ``qp_status``.
+    ``residuals`` (task name → residual), ``qp_status``;
+  * ``/summary`` – one message at the end of each run written by
+    :meth:`RunLog.write_summary` (the runtime: status, reason, cycles, overruns and the
+    loop's deadline figures with the period-jitter histogram, bins in µs, see
+    :func:`qp_cobot.realtime.loop_timing`); read back with :func:`read_summaries`.
 
 Each message's MCAP log time is ``round(t · 1e9)`` [ns]; the ``/cycle`` channel's JSON
 schema is derived from the first record (field names and kinds). Fields are
@@ -47,6 +51,8 @@ from mcap.writer import CompressionType, Writer
 
 CYCLE_TOPIC = "/cycle"
 META_TOPIC = "/meta"
+SUMMARY_TOPIC = "/summary"
+_SUMMARY_SCHEMA_NAME = "qp_cobot.Summary"
 _CYCLE_SCHEMA_NAME = "qp_cobot.Cycle"
 _META_SCHEMA_NAME = "qp_cobot.Meta"
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -106,6 +112,8 @@ class RunLog:
                                              compression=_COMPRESSION[compression])
         self._writer.start(profile="", library=_library())
         self._cycle_channel = -1
+        self._summary_channel = -1
+        self._meta_written = False
         self._names: frozenset | None = None        # field names of the first record
         self._encoders: list = []                   # [(name, '"name":', encoder)]
         self._seq = 0
@@ -165,7 +173,8 @@ class RunLog:
             ns = max(round(t * 1e9), 0)
         except (TypeError, ValueError):
             ns = 0                                  # record() raises on the bad time
-        self._write_meta(ns)
+        if not self._meta_written:
+            self._write_meta(ns)
         sid = self._writer.register_schema(_CYCLE_SCHEMA_NAME, SchemaEncoding.JSONSchema,
                                            json.dumps(schema).encode())
         self._cycle_channel = self._writer.register_channel(CYCLE_TOPIC, MessageEncoding.JSON,
@@ -186,12 +195,39 @@ class RunLog:
                                            json.dumps(schema).encode())
         cid = self._writer.register_channel(META_TOPIC, MessageEncoding.JSON, sid)
         self._writer.add_message(cid, ns, self._meta_json.encode(), ns, 0)
+        self._meta_written = True
+
+    def write_summary(self, t: float, summary: dict) -> None:
+        """Write one ``/summary`` message at time t [s] (end of a run): any JSON-able dict
+        (numpy arrays and scalars converted, non-finite numbers → null)."""
+        if self._writer is None:
+            raise ValueError(f"RunLog {self.path} is closed")
+        if not isinstance(summary, dict):
+            raise TypeError(f"RunLog.write_summary: a dict expected, got "
+                            f"{type(summary).__name__}")
+        try:
+            ns = max(round(float(t) * 1e9), 0)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"RunLog.write_summary: bad time t={t!r}") from exc
+        data = _JSON_STRICT.encode(_sanitize(summary)).encode()
+        if not self._meta_written:
+            self._write_meta(ns)
+        if self._summary_channel < 0:
+            schema = _loose_schema(_sanitize(summary))
+            schema.update(title=_SUMMARY_SCHEMA_NAME,
+                          description="end-of-run figures (one message per run)")
+            sid = self._writer.register_schema(_SUMMARY_SCHEMA_NAME,
+                                               SchemaEncoding.JSONSchema,
+                                               json.dumps(schema).encode())
+            self._summary_channel = self._writer.register_channel(
+                SUMMARY_TOPIC, MessageEncoding.JSON, sid)
+        self._writer.add_message(self._summary_channel, ns, data, ns, 0)
 
     # ------------------------------------------------------------------ closing
     def _finish(self) -> bool:
         if self._writer is None:
             return False
-        if self._names is None:
+        if not self._meta_written:
             self._write_meta(0)                     # no cycle recorded: /meta alone
         writer, self._writer = self._writer, None
         try:
@@ -316,6 +352,31 @@ def _kind(value) -> tuple[dict, Any]:
     return {}, None
 
 
+def _loose_schema(value) -> dict:
+    """A Foxglove-compatible JSON schema of a JSON value (objects keep their first keys,
+    ``additionalProperties`` allowed; nulls are data, not declared)."""
+    if isinstance(value, bool):
+        return {"type": "boolean"}
+    if isinstance(value, (int, float)):
+        return {"type": "number"}
+    if isinstance(value, str):
+        return {"type": "string"}
+    if isinstance(value, dict):
+        props = {}
+        for k, v in value.items():
+            if v is None or isinstance(v, list) and not _numbers(v):
+                continue                            # nulls, mixed lists: not declared
+            props[str(k)] = _loose_schema(v)
+        return {"type": "object", "properties": props, "additionalProperties": True}
+    if isinstance(value, list):                     # of numbers
+        return {"type": "array", "items": {"type": "number"}}
+    return {}
+
+
+def _numbers(v: list) -> bool:
+    return all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+
+
 def _json_default(obj):
     if isinstance(obj, np.ndarray):
         return obj.tolist()
@@ -374,6 +435,11 @@ def read_meta(path: str | os.PathLike) -> dict:
     for _, meta in _iter_topic(path, META_TOPIC):
         return meta
     raise ValueError(f"{path}: no {META_TOPIC} message")
+
+
+def read_summaries(path: str | os.PathLike) -> list[dict]:
+    """The ``/summary`` messages of a run log, one per run, in file order (nulls as None)."""
+    return [msg for _, msg in _iter_topic(path, SUMMARY_TOPIC)]
 
 
 def read_log(path: str | os.PathLike) -> dict[str, np.ndarray | list]:

@@ -3,7 +3,14 @@ worker thread for slow planning work (SPEC §2.8).
 
 The control loop must send a command every period whatever else happens; slow work
 (spline fitting, time parameterisation) runs in :class:`PlanningWorker` and hands its
-result over without ever blocking the loop.
+result over without ever blocking the loop: :meth:`PlanningWorker.run` returns a
+``concurrent.futures.Future``; the skill :class:`AwaitPlan` holds the robot (zero joint
+velocity, reached within the acceleration limits) and keeps the loop commanding every
+period until the future is done — DONE with the job's result, a SkillError (controlled
+stop) when the job raised or took longer than its wall-clock timeout.
+:func:`plan_while_holding` is the one-call form for a :class:`~qp_cobot.runtime.Runtime`.
+:class:`WallClockPaced` paces a lock-step backend (the simulation) to the wall clock,
+one period per ``sync()``, so that loop timing can be observed without hardware.
 
 :class:`PeriodicTimer` waits for absolute deadlines t_k = t_0 + k·T (no drift): it sleeps
 until ``spin_s`` before the deadline, then spins on ``time.perf_counter``; it records the
@@ -19,9 +26,14 @@ import os
 import queue
 import threading
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .backends.base import Backend
+from .qp import DampingTask
+from .runtime import Skill, SkillError, SkillStatus
 
 
 def try_realtime_priority(priority: int = 50) -> str:
@@ -64,6 +76,55 @@ class TimingStats:
         counts, _ = np.histogram(j, bins=bins)
         return {f"<{hi:g}ms" if np.isfinite(hi) else f">={lo:g}ms": int(c)
                 for lo, hi, c in zip(bins[:-1], bins[1:], counts)}
+
+
+# [µs] bin edges of the period-jitter histogram (measured period − nominal period); the
+# bins are (−∞, e_0), [e_0, e_1), …, [e_last, +∞)
+JITTER_EDGES_US = (-5000.0, -2000.0, -1000.0, -500.0, -200.0, -100.0, -50.0, -20.0, 20.0,
+                   50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)
+
+
+def jitter_histogram(jitter_us, edges_us=JITTER_EDGES_US) -> dict:
+    """Counts of the signed jitter values [µs] per bin: ``{"edges_us": [...], "counts":
+    [...]}`` with len(counts) = len(edges_us) + 1 (first bin below e_0, last at or above
+    e_last)."""
+    j = np.asarray(jitter_us, dtype=float).reshape(-1)
+    edges = [float(e) for e in edges_us]
+    if np.any(np.diff(edges) <= 0):
+        raise ValueError(f"edges_us must increase strictly, got {edges}")
+    idx = np.searchsorted(np.asarray(edges), j[np.isfinite(j)], side="right")
+    counts = np.bincount(idx, minlength=len(edges) + 1)
+    return {"edges_us": edges, "counts": [int(c) for c in counts]}
+
+
+def loop_timing(period_s: float, starts_s, work_s=(), overruns: int = 0,
+                realtime: bool | None = None, late_fraction: float = 0.5) -> dict:
+    """Deadline figures of a control loop from its cycle start times ``starts_s`` [s]
+    (wall clock, ``time.perf_counter``) and per-cycle work times ``work_s`` [s]:
+    period jitter = (t_{k+1} − t_k) − T [µs] (signed: negative = early; a lock-step
+    simulation runs as fast as it can, so its periods are short), its histogram
+    (:func:`jitter_histogram`), ``late_cycles`` (period > (1 + late_fraction)·T: a missed
+    deadline on a realtime backend), ``work_over_period`` (work > T) and ``overruns``
+    (what the runtime's overrun check counted)."""
+    T = float(period_s)
+    t = np.asarray(starts_s, dtype=float).reshape(-1)
+    per = np.diff(t) * 1e6                                     # [µs]
+    jit = per - T * 1e6
+    w = np.asarray(work_s, dtype=float).reshape(-1) * 1e6      # [µs]
+    out: dict = {"period_s": T, "cycles": int(t.size), "realtime": realtime,
+                 "overruns": int(overruns),
+                 "late_cycles": int(np.sum(per > (1.0 + late_fraction) * T * 1e6)),
+                 "work_over_period": int(np.sum(w > T * 1e6))}
+    if per.size:
+        aj = np.abs(jit)
+        out.update(period_us_mean=float(per.mean()), period_us_p50=float(np.median(per)),
+                   period_us_max=float(per.max()), jitter_us_p50=float(np.median(aj)),
+                   jitter_us_p99=float(np.percentile(aj, 99)), jitter_us_max=float(aj.max()))
+    if w.size:
+        out.update(work_us_p50=float(np.median(w)), work_us_p99=float(np.percentile(w, 99)),
+                   work_us_max=float(w.max()))
+    out["jitter_histogram"] = jitter_histogram(jit)
+    return out
 
 
 class PeriodicTimer:
@@ -128,6 +189,8 @@ class PlanningWorker:
     ``submit(fn, *args)`` queues a job; ``poll()`` returns (job_id, result or exception)
     tuples that are done, or an empty list. The control loop calls ``poll()`` once per
     cycle and keeps using its previous reference until a new one arrives.
+    ``run(fn, *args)`` queues a job whose result goes to the returned ``Future`` instead
+    (not to ``poll()``), e.g. for :class:`AwaitPlan`. Jobs run one at a time, in order.
     """
 
     def __init__(self):
@@ -139,8 +202,15 @@ class PlanningWorker:
 
     def submit(self, fn, *args, **kwargs) -> int:
         self._next += 1
-        self._jobs.put((self._next, fn, args, kwargs))
+        self._jobs.put((self._next, fn, args, kwargs, None))
         return self._next
+
+    def run(self, fn, *args, **kwargs) -> Future:
+        """Queue ``fn(*args, **kwargs)``; its result (or exception) goes to the Future."""
+        fut: Future = Future()
+        self._next += 1
+        self._jobs.put((self._next, fn, args, kwargs, fut))
+        return fut
 
     def poll(self) -> list[tuple[int, object]]:
         out = []
@@ -155,7 +225,15 @@ class PlanningWorker:
             item = self._jobs.get()
             if item is None:
                 return
-            job, fn, args, kwargs = item
+            job, fn, args, kwargs, fut = item
+            if fut is not None:
+                if not fut.set_running_or_notify_cancel():
+                    continue                        # cancelled before it started
+                try:
+                    fut.set_result(fn(*args, **kwargs))
+                except Exception as exc:  # noqa: BLE001 (the waiting skill decides)
+                    fut.set_exception(exc)
+                continue
             try:
                 self._done.put((job, fn(*args, **kwargs)))
             except Exception as exc:  # noqa: BLE001 (handed to the control loop, which decides)
@@ -164,6 +242,143 @@ class PlanningWorker:
     def close(self, timeout: float = 1.0) -> None:
         self._jobs.put(None)
         self._thread.join(timeout)
+
+    def __enter__(self) -> PlanningWorker:  # noqa: PYI034
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"PlanningWorker({self._next} jobs, alive={self._thread.is_alive()})"
+
+
+class HoldTask(DampingTask):
+    """Hold: q̇ ≈ 0 with a weight that dominates the runtime's posture task (cost
+    λ²‖q̇‖², λ = weight; posture 1e-2 → residual drift ≈ 1e-4/λ² [rad/s per rad])."""
+
+    name = "hold"
+
+    def __init__(self, weight: float = 10.0):
+        super().__init__(weight)
+
+    def __repr__(self) -> str:
+        return f"HoldTask(weight={self.weight})"
+
+
+class AwaitPlan(Skill):
+    """Hold the robot while a planning job runs on another thread (SPEC §2.8).
+
+    Every cycle: the QP holds zero joint velocity (:class:`HoldTask`; a robot still moving
+    when the skill starts is brought to rest within the acceleration limits by the QP's
+    limits), and the loop keeps sending at its period. DONE once ``future`` is done, its
+    value in :attr:`result`; a SkillError (→ the runtime's controlled stop) if the job
+    raised, or if it is not done ``timeout_s`` [s] of wall-clock time after the skill
+    started (the job runs on the wall clock, also in lock-step simulation; the future is
+    then cancelled if it has not started)."""
+
+    name = "await_plan"
+
+    def __init__(self, future: Future, timeout_s: float = 1.0, what: str = "planning job"):
+        if not (timeout_s > 0 and np.isfinite(timeout_s)):
+            raise ValueError(f"timeout_s must be a finite number > 0 [s], got {timeout_s}")
+        self.future = future
+        self.timeout_s = float(timeout_s)
+        self.what = what
+        self.result = None
+        self.cycles = 0
+        self.waited_s = 0.0                           # [s] wall clock
+        self._t0: float | None = None
+
+    def setup(self, model):
+        return [HoldTask()], []
+
+    def start(self, ctx) -> None:
+        self._t0 = time.perf_counter()
+
+    def update(self, ctx) -> SkillStatus:
+        self.cycles += 1
+        self.waited_s = time.perf_counter() - self._t0
+        fut = self.future
+        if fut.done():
+            exc = fut.exception() if not fut.cancelled() else None
+            if fut.cancelled():
+                raise SkillError(f"{self.what} was cancelled")
+            if exc is not None:
+                raise SkillError(f"{self.what} failed: {type(exc).__name__}: {exc}")
+            self.result = fut.result()
+            return SkillStatus.DONE
+        if self.waited_s > self.timeout_s:
+            fut.cancel()
+            raise SkillError(f"{self.what} not done after {self.timeout_s:g} s "
+                             f"(wall clock): controlled stop")
+        return SkillStatus.RUNNING
+
+    def metrics(self) -> dict:
+        return {"plan_wait_s": self.waited_s, "plan_wait_cycles": self.cycles}
+
+    def __repr__(self) -> str:
+        state = "done" if self.future.done() else "pending"
+        return f"AwaitPlan({self.what!r}, {state}, timeout {self.timeout_s:g} s)"
+
+
+def plan_while_holding(rt, worker: PlanningWorker, fn, *args, timeout_s: float = 1.0,
+                       what: str = "planning job", **kwargs):
+    """Run ``fn(*args, **kwargs)`` on ``worker`` while ``rt`` holds the robot and keeps
+    commanding (:class:`AwaitPlan`). Returns (the job's result, RunResult); raises
+    SkillError with the run's reason if the run did not end DONE (job failed, timeout,
+    or any other fault: the robot was brought to a controlled stop). Jobs run one at a
+    time on ``worker``: a job still running after a timeout delays the next one."""
+    skill = AwaitPlan(worker.run(fn, *args, **kwargs), timeout_s=timeout_s, what=what)
+    res = rt.run(skill, max_time=float("inf"))     # bounded by the wall-clock timeout
+    if res.status != "done":
+        raise SkillError(f"{what}: {res.reason}")
+    return skill.result, res
+
+
+class WallClockPaced(Backend):
+    """A lock-step backend paced to the wall clock: ``sync()`` steps the inner backend,
+    then waits for the next period deadline (:class:`PeriodicTimer`, absolute deadlines).
+    ``realtime`` is True; :attr:`send_times` [s] (perf_counter) records every send."""
+
+    def __init__(self, inner: Backend, spin_s: float = 0.0003):
+        self.inner = inner
+        self.cfg = inner.cfg
+        self.timer = PeriodicTimer(inner.period, spin_s=spin_s)
+        self.send_times: list[float] = []
+
+    @property
+    def period(self) -> float:
+        return self.inner.period
+
+    @property
+    def realtime(self) -> bool:
+        return True
+
+    def read_state(self):
+        return self.inner.read_state()
+
+    def read_wrench(self):
+        return self.inner.read_wrench()
+
+    def send(self, dq, q_target) -> None:
+        self.send_times.append(time.perf_counter())
+        self.inner.send(dq, q_target)
+
+    def sync(self) -> None:
+        self.inner.sync()
+        self.timer.wait()
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def __getattr__(self, name):                 # truth_*, apply_wrench, ...
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def __repr__(self) -> str:
+        return f"WallClockPaced({self.inner!r}, {self.period * 1e3:g} ms)"
 
 
 def measure_loop(period: float, duration: float, work=None, spin_s: float = 0.0003,

@@ -20,7 +20,10 @@ overrun (work time from the joint-state read to the send > ``overrun_s`` [s]; ``
 the period on realtime backends (what the real-robot CLI paths pass), off in lock-step
 simulation where the physics waits for the controller; default None: off, so that a
 lock-step run on a loaded machine is not stopped by wall-clock hiccups; cycle 0, which
-carries the skill's start-up planning, is not checked). ``RunResult`` reports the cycle
+carries the skill's start-up planning, is not checked; every cycle's wall-clock start is
+kept: ``RunResult.period_us`` and ``RunResult.timing`` — period jitter histogram [µs],
+late cycles, overruns — also written to the run log's ``/summary`` message at the end of
+the run, see :func:`qp_cobot.realtime.loop_timing`). ``RunResult`` reports the cycle
 the stop began (``stop_cycle``), the fault's class (``fault``), ``max_decel_ratio`` and
 ``overruns``. A BackendError (link lost) ends the loop at once: there is nobody left to
 send a stop to, the robot's controller must stop on its own (UR: the RTDE watchdog the
@@ -150,6 +153,9 @@ class RunResult:
     max_decel_ratio: float = 0.0       # max_j |Δq̇_j|/(a_max_j·dt) over the stopping cycles
     overruns: int = 0                  # cycles whose work exceeded overrun_s
     disabled_cycles: int = 0           # cycles spent disabled (not commanding)
+    period_us: np.ndarray = field(default_factory=lambda: np.zeros(0))  # wall clock, start
+    #                                  to start of consecutive cycles [µs]
+    timing: dict = field(default_factory=dict)   # realtime.loop_timing: jitter histogram
 
 
 class Runtime:
@@ -218,6 +224,27 @@ class Runtime:
         viol += int(np.any(np.abs(dq - dq_prev) > cfg.a_max * dt * (1 + 1e-9) + 1e-12))
         return viol
 
+    def _timing(self, dt: float, starts: list, cycle_us: list, result: RunResult) -> dict:
+        """Deadline figures of the run (:func:`qp_cobot.realtime.loop_timing`)."""
+        from .realtime import loop_timing
+
+        return loop_timing(dt, starts, np.asarray(cycle_us) * 1e-6, result.overruns,
+                           realtime=bool(self.backend.realtime))
+
+    @staticmethod
+    def _write_summary(log, t: float, skill: Skill, k: int, result: RunResult) -> None:
+        """One ``/summary`` message at the end of the run (status, faults, timing)."""
+        try:
+            log.write_summary(t, {
+                "skill": skill.name, "status": result.status, "reason": result.reason,
+                "cycles": k, "stop_cycle": result.stop_cycle, "fault": result.fault,
+                "overruns": result.overruns, "limit_violations": result.limit_violations,
+                "nan_commands": result.nan_commands,
+                "max_decel_ratio": result.max_decel_ratio,
+                "disabled_cycles": result.disabled_cycles, "timing": result.timing})
+        except (ValueError, TypeError) as exc:
+            print(f"qp_cobot: run summary not logged: {exc}", file=sys.stderr)
+
     # ------------------------------------------------------------------ the loop
     def run(self, skill: Skill, max_time: float = 60.0, log=None) -> RunResult:
         """Run ``skill`` until it is done, fails, or ``max_time`` [s] of robot time passed."""
@@ -235,6 +262,8 @@ class Runtime:
                                          "solver": ctl.solver.name})
         result = RunResult(status="running", log_path=str(log.path) if log else None)
         cycle_us = []
+        starts = []                        # [s] wall-clock start of every cycle
+        t_last = 0.0                       # [s] robot time of the last cycle
         wall0 = time.perf_counter()
         k = 0
         stopping = False
@@ -257,7 +286,9 @@ class Runtime:
         try:
             while True:
                 k_cur = k                            # the cycle a BackendError belongs to
+                starts.append(time.perf_counter())
                 state = self.backend.read_state()
+                t_last = state.t
                 if t_start is None:
                     t_start = state.t
                 if not (np.isfinite(state.q).all() and np.isfinite(state.dq).all()):
@@ -371,11 +402,15 @@ class Runtime:
             print(f"qp_cobot: backend failure at cycle {k_cur}: {exc} (nothing more can be sent: "
                   "the robot controller's own watchdog must stop it)", file=sys.stderr)
         finally:
+            result.timing = self._timing(dt, starts, cycle_us, result)
+            if log is not None:
+                self._write_summary(log, t_last, skill, k, result)
             if own_log is not None:
                 own_log.close()
         result.cycles = k
         result.sim_time_s = k * dt
         result.wall_time_s = time.perf_counter() - wall0
         result.cycle_us = np.asarray(cycle_us)
+        result.period_us = np.diff(np.asarray(starts)) * 1e6
         result.metrics = skill.metrics()
         return result

@@ -172,6 +172,57 @@ def test_missed_cycles_fall_back_and_hold(make_server):
     c.close()
 
 
+@pytest.mark.parametrize("why", ["silent", "jump", "closed"])
+def test_leaving_slave_mode_mid_motion_stops_within_a_max(make_server, cfg, why):
+    """The client streams J1 accelerating to 1 rad/s, then goes silent (watchdog), sends a
+    bad target, or closes the connection: bcap-sim stops the robot itself — the servo
+    velocity ramps to zero at most a_max·T per period (the robot config's limit) — then
+    holds. Checked on the targets the servos received (``server.commands``)."""
+    s = make_server(slave_timeout=0.05)
+    c, _, rob = _start(s)
+    c.take_arm(rob)
+    c.motor(rob, True)
+    q = np.deg2rad(c.cur_jnt(rob)[:6])
+    c.slv_change_mode(rob, 0x202)
+    T, v = cfg.period, 0.0
+    for _ in range(150):                             # 5 rad/s² up to 1 rad/s, then cruise
+        v = min(v + 5.0 * T, 1.0)
+        q = q.copy()
+        q[0] += v * T
+        c.slv_move(rob, np.rad2deg(q))
+    q_last = q.copy()
+    if why == "silent":
+        assert _wait(lambda: s.slave_mode == 0, 1.0)
+    elif why == "jump":
+        p = q.copy()
+        p[0] += np.deg2rad(5.0)                      # 5° in one 2 ms period
+        with pytest.raises(BcapError):
+            c.slv_move(rob, np.rad2deg(p))
+    else:
+        c.close()
+    assert s.wait_idle(2.0)
+    entries = list(s.commands)
+    kinds = [e[1] for e in entries]
+    assert kinds.count("slvMove") == 150 and kinds[-1] == "stop"
+    V = np.array([e[3] for e in entries[kinds.index("slvMove"):]])
+    dv = np.abs(np.diff(np.vstack((V, np.zeros(6))), axis=0))       # … then the hold
+    n_stop = kinds.count("stop")
+    ratio = dv[-(n_stop + 1):] / (cfg.a_max * T)
+    assert ratio.max() <= 1.0 + 1e-6 and ratio.max() > 0.9          # at a_max, not more
+    assert n_stop == pytest.approx(1.0 / (cfg.a_max[0] * T), abs=1.5)
+    # the robot went on braking past the last target: v²/(2 a_max) further, then holds
+    assert s.target[0] - q_last[0] == pytest.approx(1.0 ** 2 / (2 * cfg.a_max[0]), rel=0.1)
+    assert s.slave_mode == 0 and s.stats["stop_steps"] == n_stop
+    for _ in range(100):              # bcap-sim does not step the physics in normal mode:
+        s.sim.send(np.zeros(6), s.target)            # hold 0.2 s on the world itself
+        s.sim.sync()
+    st = s.sim.read_state()
+    assert np.abs(st.dq).max() < 1e-2 and np.abs(st.q - s.target).max() < 1e-3
+    if why == "jump":                                                # never reached the servos
+        assert all(abs(e[2][0] - q_last[0]) < 0.6 for e in entries)
+    c.close()
+
+
 @pytest.mark.parametrize("bad", ["nan", "jump", "range", "type"])
 def test_bad_targets_are_refused_without_motion(make_server, cfg, bad):
     s = make_server()

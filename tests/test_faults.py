@@ -150,20 +150,39 @@ def test_overrun_detection_stops_a_realtime_loop():
 
 
 def test_fault_table_through_bcap_sim():
-    """The same faults through the b-CAP socket (VS-087, bcap-sim's 16 ms slave timeout).
-    Sensor, QP and force faults: the runtime's controlled stop, as in-process. A cut link,
-    or a 20 ms stall (longer than the slave timeout): bcap-sim falls back to normal mode and
-    its servos hold the last target — the robot stops (at rest afterwards), but harder than
-    a_max (measured ≈ 1.8 × a_max on the ground truth): reported, not hidden."""
+    """The same faults through the b-CAP socket (VS-087, bcap-sim's 16 ms slave timeout),
+    every figure measured on the commands the robot received (bcap-sim's servo targets).
+    Sensor, QP and force faults: the runtime's controlled stop reaches the robot. A cut
+    link, or a 20 ms stall (longer than the slave timeout; the runtime detects the overrun
+    in that cycle): bcap-sim leaves slave mode and stops the robot itself with a ramp
+    within a_max, then holds."""
     t = run_fault_table("vs087", backend="bcap-sim")
     by = {f["name"]: f for f in t["faults"]}
-    for name in ("sensor_nan", "sensor_frozen", "sensor_spike", "sensor_dropout",
-                 "infeasible_qp", "force_cap", "malformed_program", "malformed_config"):
-        assert by[name]["passed"], by[name]
+    for f in t["faults"]:
+        assert f["passed"], f
+        if f["before_motion"]:
+            continue
+        r = f["received"]
+        assert r["received_slvmoves"] > 150 and r["limit_violations"] == 0, f
+        assert 0.5 < r["max_decel_ratio"] <= 1.0 + 1e-9 and f["rest_speed_rad_s"] < 1e-2, f
     for name in ("backend_disconnect", "stalled_cycle"):
         f = by[name]
-        assert f["detected_cycle"] == 0 and f["nan_commands"] == 0, f
-        assert f["limit_violations"] == 0 and f["program_intact"], f
-        assert "normal mode" in f["robot_stop"] and f["rest_speed_rad_s"] < 1e-2, f
-        assert 1.0 < f["max_decel_ratio"] < 3.0, f
-    assert not t["all_passed"]
+        assert f["detected_cycle"] == 0 and f["stop_began_cycle"] == 0, f
+        assert f["received"]["stopped_by_robot"] and f["received"]["stop_periods"] > 5, f
+        assert "stopped the robot itself" in f["robot_stop"], f
+    assert "CycleOverrun" in by["stalled_cycle"]["reason"]
+    assert not by["sensor_nan"]["received"]["stopped_by_robot"]
+    assert t["all_passed"] and t["slave_timeout_s"] == 0.016
+
+
+def test_stall_with_a_longer_slave_timeout_is_stopped_by_the_runtime():
+    """bcap-sim's slave timeout above the 20 ms stall: the runtime's own controlled stop
+    (overrun detected in the stalled cycle) reaches the robot, within a_max."""
+    from qp_cobot.scenarios.faults import run_motion_fault
+
+    f = run_motion_fault("stalled_cycle", "vs087", backend="bcap-sim", slave_timeout=0.1)
+    assert f.passed, f
+    assert f.detected_cycle == 0 and f.stop_began_cycle == 0
+    assert not f.received["stopped_by_robot"] and f.received["stop_periods"] == 0
+    assert f.received["received_slvmoves"] > f.received["stop_index"] + 5
+    assert 0.5 < f.max_decel_ratio <= 1.0 + 1e-9 and f.limit_violations == 0

@@ -223,3 +223,56 @@ def test_record_is_cheap(tmp_path):
             costs[i] = time.perf_counter() - t0
     assert np.median(costs) < 100e-6, f"median {np.median(costs) * 1e6:.1f} µs"
     assert os.path.getsize(tmp_path / "run.mcap") > 0
+
+
+def test_summary_topic_round_trip(tmp_path):
+    """write_summary: one /summary message per call (before or after the cycles), /meta
+    written once, Foxglove-compatible schema, NaN → null."""
+    from qp_cobot.log import read_summaries
+
+    path = tmp_path / "run.mcap"
+    with RunLog(path, "ur5", JOINTS, period=0.008) as log:
+        log.write_summary(0.0, {"status": "early", "x": float("nan")})
+        for i, c in enumerate(_cycles(4)):
+            log.record(i * 0.008, **c)
+        log.write_summary(0.024, {"status": "done", "cycles": 4,
+                                  "timing": {"jitter_histogram": {"edges_us": [-1.0, 1.0],
+                                                                  "counts": [0, 3, 0]}}})
+    with open(path, "rb") as f:
+        msgs = [(c.topic, json.loads(s.data)) for s, c, _ in make_reader(f).iter_messages()]
+    assert [t for t, _ in msgs].count("/meta") == 1
+    for topic, schema in {t: s for t, s in msgs}.items():
+        _check_foxglove_schema(schema, topic)
+    sums = read_summaries(path)
+    assert [s["status"] for s in sums] == ["early", "done"]
+    assert sums[0]["x"] is None
+    assert sums[1]["timing"]["jitter_histogram"]["counts"] == [0, 3, 0]
+    assert len(read_log(path)["t"]) == 4
+
+
+def test_runtime_writes_the_jitter_histogram(tmp_path):
+    """A run's /summary carries the loop's deadline figures (period jitter histogram in µs,
+    overruns), the same as RunResult.timing; the histogram counts every period."""
+    from qp_cobot.config import load_robot_config
+    from qp_cobot.log import read_summaries
+    from qp_cobot.realtime import JITTER_EDGES_US
+    from qp_cobot.runtime import Runtime
+    from qp_cobot.sim import SimBackend
+    from qp_cobot.skills.motion import JointMove
+
+    cfg = load_robot_config("ur5")
+    path = tmp_path / "move.mcap"
+    rt = Runtime(SimBackend(cfg), log_path=path)
+    res = rt.run(JointMove(cfg.home + 0.05), max_time=5.0)
+    assert res.status == "done"
+    (s,) = read_summaries(path)
+    assert s["status"] == "done" and s["cycles"] == res.cycles and s["overruns"] == 0
+    tm = s["timing"]
+    h = tm["jitter_histogram"]
+    assert h["edges_us"] == list(JITTER_EDGES_US) and len(h["counts"]) == len(h["edges_us"]) + 1
+    assert sum(h["counts"]) == res.cycles - 1 == len(res.period_us)
+    assert tm == json.loads(json.dumps(res.timing))
+    assert tm["period_s"] == cfg.period and tm["realtime"] is False
+    # lock-step: as fast as the CPU allows, so the measured periods are the loop's own work
+    assert tm["period_us_max"] == pytest.approx(res.period_us.max())
+    assert tm["period_us_p50"] > 0 and tm["work_us_p50"] > 0

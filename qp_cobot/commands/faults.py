@@ -7,6 +7,9 @@ violation, and the taught program (saved before the fault) reloading unchanged.
 Progress on stderr; with ``--json`` one JSON object as the last stdout line: ``faults``
 (list of {name, detected_cycle, stop_began_cycle, max_decel_ratio, nan_commands,
 limit_violations, program_intact, reason, passed, ...}) and ``all_passed``.
+``--backend bcap-sim``: through a b-CAP socket to an in-process bcap-sim (VS-087); the
+figures are measured on the commands the robot received (bcap-sim's servo targets,
+including its own stop ramp when it left slave mode).
 Exit status 0 when every fault passed.
 """
 
@@ -40,6 +43,10 @@ def cmd_faults(args) -> int:
                   f"max decel ratio {o.max_decel_ratio:.6f}, NaN {o.nan_commands}, limit "
                   f"violations {o.limit_violations}, program intact {o.program_intact}: "
                   f"{o.reason[:160]}")
+        if o.robot_stop:
+            _progress(f"  {'':20s}       robot side: {o.robot_stop}")
+        for why in o.earlier_attempts:
+            _progress(f"  {'':20s}       run again (the fault was not injected): {why[:160]}")
 
     try:
         table = run_fault_table(args.robot, faults, workdir=args.workdir, seed=args.seed,

@@ -16,14 +16,24 @@ controller enforces:
   wall-clock time. Buffered mode: targets queue up (``buffer_size``; full → E_BUF_FULL
   0x83201483, the move that fills it gets S_BUF_FULL 0x0F200501), one consumed per period.
 - Watchdog (wall clock): in slave mode, no slvMove within ``slave_timeout`` → the robot
-  leaves slave mode and holds its last target (motors stay on); the next slvMove gets
+  leaves slave mode, stops and holds (motors stay on); the next slvMove gets
   0x83500121 with the reason, and slvChangeMode is refused until the error is cleared
   (Controller_Execute "ClearError").
 - Every target is checked before it moves anything: finite, inside the joint range,
   step ≤ v_max·period (× ``speed_tolerance``) from the previous target (the first one
   after slvChangeMode: from the held position) and, in synchronous mode, velocity change
-  ≤ a_max·period (× ``accel_tolerance``; the first target starts from rest). A violation is a slave-mode error: fall-back
-  to normal mode, the robot holds, E_INVALIDARG with the reason.
+  ≤ a_max·period (× ``accel_tolerance``; the first target starts from rest). A violation
+  is a slave-mode error: fall-back to normal mode, the robot stops and holds, E_INVALIDARG
+  with the reason (the bad target never reaches the servos).
+- Leaving slave mode (fall-back, slvChangeMode 0, a closed connection) while the servos
+  move: the controller's own stop — the velocity of the last received targets,
+  v = (q_k − q_{k−1})/T, scaled down uniformly by at most a_max·T per period per joint
+  (the robot config's acceleration limit, same law as the client's ``qp.decelerate``),
+  q_{k+1} = q_k + v·T, until v = 0; then the servos hold. In lock-step (synchronous, not
+  ``realtime``) the ramp's periods are simulated at once, else one per wall-clock period.
+- :attr:`BcapServer.commands` records every target the servos received, one per period
+  (step, source 'slvMove' | 'stop', q [rad], v [rad/s]), and each slave-mode entry
+  ('enter', the held q, v = 0): the commands the robot actually got, for evaluation.
 - A malformed packet gets an E_INVALIDPACKET (0x80010000) reply; a stream that lost sync
   (bad SOH/EOT, length > ``max_packet``) gets that reply and the connection is closed;
   the robot holds and the server keeps serving. A closed connection releases the arm.
@@ -63,6 +73,7 @@ from pathlib import Path
 import numpy as np
 
 from ...config import RobotConfig, load_robot_config
+from ...qp import decelerate
 from .client import (
     DEFAULT_PORT,
     N_SLAVE_JOINTS,
@@ -109,6 +120,7 @@ from .protocol import (
 
 PROVIDER_PREFIX = "CaoProv.DENSO."
 VARIABLES = ("@CURRENT_ANGLE", "@FT")
+COMMAND_LOG_LEN = 500_000          # periods kept in BcapServer.commands (~17 min at 2 ms)
 _INT_VTS = (VT_I2, VT_I4, VT_UI1, VT_UI4)
 
 
@@ -182,7 +194,7 @@ class BcapServer:
         self.verbose = verbose
         self.events: deque[str] = deque(maxlen=1000)
         self.stats = {"connections": 0, "packets": 0, "bad_packets": 0, "moves": 0,
-                      "errors": 0, "fallbacks": 0, "steps": 0}
+                      "errors": 0, "fallbacks": 0, "steps": 0, "stop_steps": 0}
         self._lock = threading.RLock()
         self._owner: int | None = None
         self._motor = False
@@ -196,6 +208,10 @@ class BcapServer:
         self._last_move = time.monotonic()
         self._buffer: deque[np.ndarray] = deque()
         self._servo_target = self._target.copy()             # [rad] what the servos hold
+        self._servo_v = np.zeros(self.cfg.nq)                 # [rad/s] of the last period
+        # what the servos received: (step, source, q [rad], v [rad/s]) per period
+        self.commands: deque[tuple[int, str, np.ndarray, np.ndarray]] = deque(
+            maxlen=COMMAND_LOG_LEN)
         self._first_move = True
         self._n_steps = 0
         self._rt0, self._rt_steps = 0.0, 0
@@ -291,6 +307,18 @@ class BcapServer:
     def target(self) -> np.ndarray:
         """[rad] the last accepted target (what the servos hold)."""
         return self._target.copy()
+
+    def wait_idle(self, timeout: float = 2.0) -> bool:
+        """Wait until the robot is out of slave mode and any stop ramp has finished (for
+        evaluation after a cut link: the server notices it in its own thread). Returns
+        False on timeout."""
+        t_end = time.monotonic() + timeout
+        while self._mode and time.monotonic() < t_end:
+            time.sleep(0.001)
+        if not self._lock.acquire(timeout=max(t_end - time.monotonic(), 0.0)):
+            return False
+        self._lock.release()
+        return not self._mode
 
     @property
     def sim_time(self) -> float:
@@ -591,6 +619,8 @@ class BcapServer:
         self._target = q
         self._prev_target = q.copy()
         self._servo_target = q.copy()
+        self._servo_v = np.zeros(self.cfg.nq)
+        self.commands.append((self._n_steps, "enter", q.copy(), self._servo_v.copy()))
         self._first_move = True
         self._buffer.clear()
         self._last_move = time.monotonic()
@@ -605,26 +635,63 @@ class BcapServer:
         return []
 
     def _leave_slave(self, why: str) -> None:
+        wall = self._wall_clock()
         self._mode = 0
         self._buffer.clear()
+        n = self._stop(wall)
         self._hold()
-        self._say(f"bcap-sim: normal mode ({why})")
+        self._say(f"bcap-sim: normal mode ({why}){self._stopped_in(n)}")
+
+    def _wall_clock(self) -> bool:
+        """True when the servos run on the wall clock (asynchronous / buffered modes, or
+        synchronous with ``realtime``), False in lock-step."""
+        return bool(self.realtime or (self._mode and self._mode & ~0xF != SLV_SYNC))
+
+    def _stop(self, wall: bool) -> int:
+        """The controller's own stop (called holding the lock, slave mode left): the servo
+        velocity v [rad/s] of the last period ramped to zero, at most a_max·T per period per
+        joint (uniform scaling, ``qp.decelerate``), q ← q + v·T clipped to the joint range;
+        one physics period per step (paced to the wall clock when ``wall``). Returns the
+        number of ramp periods."""
+        cfg, T = self.cfg, self.period
+        v = self._servo_v.copy()
+        q = np.array(self._servo_target, dtype=float)
+        n = 0
+        while n < 100000:
+            v = decelerate(v, cfg.a_max, T)
+            if not np.any(v):
+                break
+            q = np.clip(q + v * T, cfg.q_min, cfg.q_max)
+            self._step(q, v, source="stop")
+            n += 1
+            if wall:
+                time.sleep(T)
+        self.stats["stop_steps"] += n
+        return n
+
+    def _stopped_in(self, n: int) -> str:
+        return f"; stopped in {n} period(s) within a_max" if n else ""
 
     def _hold(self) -> None:
         """Servos hold their current target (no new motion; queued targets dropped)."""
+        self._servo_v = np.zeros(self.cfg.nq)
         self._target = np.array(self._servo_target, dtype=float)
         self._prev_target = self._target.copy()
         if self.physics:
             self.sim.send(np.zeros(self.cfg.nq), self._target)
 
     def _fallback(self, reason: str, code: int = E_NOT_SLAVE) -> None:
-        """A slave-mode error: back to normal mode, the robot holds, error pending."""
+        """A slave-mode error: back to normal mode, the robot stops within a_max and holds,
+        error pending."""
         self.stats["fallbacks"] += 1
         self._error = (code, reason)
+        wall = self._wall_clock()
         self._mode = 0
         self._buffer.clear()
+        n = self._stop(wall)
         self._hold()
-        self._say(f"bcap-sim: slave-mode error, back to normal mode, robot holding: {reason}")
+        self._say(f"bcap-sim: slave-mode error, back to normal mode{self._stopped_in(n)}, "
+                  f"robot holding: {reason}")
 
     def _parse_pose(self, param: Variant | None) -> np.ndarray:
         if param is not None and param.vt == VT_ARRAY | VT_VARIANT and param.value:
@@ -708,12 +775,16 @@ class BcapServer:
                 self._pace()
         return code, [self._reply_value()]
 
-    def _step(self, q: np.ndarray, dq: np.ndarray | None = None) -> None:
+    def _step(self, q: np.ndarray, dq: np.ndarray | None = None,
+              source: str = "slvMove") -> None:
         """One control period of the simulated robot: servos to target q [rad]
-        (dq [rad/s] feeds a velocity-interface simulation)."""
+        (dq [rad/s] feeds a velocity-interface simulation); recorded in :attr:`commands`."""
         self._n_steps += 1
         self.stats["steps"] += 1
+        self._servo_v = (q - self._servo_target) / self.period
         self._servo_target = q
+        self.commands.append((self._n_steps, source, np.array(q, dtype=float),
+                              self._servo_v.copy()))
         if not self.physics:
             return
         self.sim.send(np.zeros(self.cfg.nq) if dq is None else dq, q)
