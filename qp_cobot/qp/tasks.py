@@ -13,6 +13,8 @@ Fig. 4.8), which can be updated every cycle with :meth:`FrameTask.set_task_frame
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 
@@ -64,6 +66,10 @@ class Task:
 
     @weight.setter
     def weight(self, w) -> None:
+        if type(w) is float and 0.0 <= w < math.inf:     # the per-cycle case, fast
+            self._weight = w
+            self._w2 = None
+            return
         w_arr = np.asarray(w, dtype=float)
         if np.any(~np.isfinite(w_arr)) or np.any(w_arr < 0):
             raise ValueError(f"{self.name}: weight must be finite and >= 0, got {w}")

@@ -236,9 +236,13 @@ class SimBackend(Backend):
 
     def truth_site_pose(self, name: str) -> np.ndarray:
         """Ground-truth 4×4 pose of a MuJoCo site in the world frame, at the current time."""
-        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, name)
-        if sid < 0:
-            raise KeyError(f"no site {name!r} in the simulated world")
+        sids = self.__dict__.setdefault("_site_ids", {})
+        sid = sids.get(name)
+        if sid is None:
+            sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, name)
+            if sid < 0:
+                raise KeyError(f"no site {name!r} in the simulated world")
+            sids[name] = sid
         mujoco.mj_kinematics(self.model, self.data)
         T = np.eye(4)
         T[:3, :3] = self.data.site_xmat[sid].reshape(3, 3)
