@@ -1,4 +1,4 @@
-"""Command line: ``qp-cobot {demo,track,robots,check-config}``.
+"""Command line: ``qp-cobot {demo,track,robots,check-config}`` (+ ``qp_cobot.commands``).
 
 Every measuring command prints progress on stderr and, with ``--json``, one JSON object
 as the last stdout line (other tools parse it).
@@ -110,21 +110,39 @@ def cmd_track(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    """The main job: the whole haptic-learning box job on the simulated UR5 (issue 6)."""
+    from .fileio import json_safe
+    from .program import ProgramError
+    from .runtime import SkillError
+    from .scenarios.haptic import PhaseError, run_demo, summary_table
+    from .trajectory import TrajectoryError
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    robot = args.robot
-    _progress(f"qp_cobot demo: circle tracking on the simulated {robot} (MuJoCo) ...")
-    log = str(out / f"demo_{robot}.mcap")
-    fig, res, skill = run_tracking(robot, log_path=log)
-    png = out / f"demo_{robot}_tracking.png"
-    plot_tracking(load_robot_config(robot), skill, log, png)
-    _progress(f"  TCP error RMS {fig['tcp_err_rms_mm']:.3f} mm (max {fig['tcp_err_max_mm']:.3f}),"
-              f" {fig['limit_violations']} limit violations, controller cycle median "
-              f"{fig['cycle_us_median']:.1f} us")
-    _progress(f"  log (MCAP, opens in Foxglove): {log}")
-    _progress(f"  plot: {png}")
-    print(json.dumps(fig))
-    return 0 if res.status == "done" else 1
+    prog = out / "box.json"
+    if prog.exists():            # the demo always teaches from scratch; keep the last one
+        prog.replace(out / "box.previous.json")
+    plots = out / "demo_plots"
+    _progress(f"qp_cobot demo: the box job on the simulated {args.robot} (MuJoCo): "
+              f"demonstration -> exploration -> fit -> adaptation -> reproduction")
+    try:
+        fig = run_demo(stiffness=args.stiffness, stiffness_sweep=args.stiffness_sweep,
+                       program_path=prog, plot_dir=plots, robot=args.robot)
+    except (ProgramError, PhaseError, SkillError, TrajectoryError, ValueError) as exc:
+        msg = f"{type(exc).__name__}: {exc}"
+        _progress(f"qp_cobot demo: error: {msg} (completed phases are in {prog})")
+        if args.json:
+            print(json.dumps({"error": msg, "program": str(prog)}))
+        return 2
+    print(summary_table({k: v for k, v in fig.items() if k != "plots"}))
+    _progress(f"  learned program: {prog}")
+    for p in fig.get("plots", []):
+        _progress(f"  plot: {p}")
+    _progress(f"  {fig['sim_s']:.1f} s simulated in {fig['wall_s']:.1f} s wall "
+              f"({fig['sim_s'] / max(fig['wall_s'], 1e-9):.1f}x real time)")
+    if args.json:
+        print(json.dumps(json_safe(fig)))
+    return 0
 
 
 def cmd_robots(args) -> int:
@@ -148,9 +166,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="qp-cobot", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    d = sub.add_parser("demo", help="run the demo on the embedded MuJoCo simulation")
+    d = sub.add_parser("demo", help="the box job (haptic learning) on the embedded MuJoCo "
+                                    "simulation")
     d.add_argument("--robot", default="ur5")
-    d.add_argument("--out", default="runs", help="folder for the log and plots")
+    d.add_argument("--out", default="runs",
+                   help="folder for the learned program (box.json) and the plots")
+    d.add_argument("--stiffness", type=float, default=None,
+                   help="work-piece contact stiffness [N/m] (default 20000)")
+    d.add_argument("--stiffness-sweep", action="store_true",
+                   help="re-run the job across the stiffness range; report stiffness_range")
+    d.add_argument("--json", action="store_true", help="JSON figures as the last stdout line")
     d.set_defaults(func=cmd_demo)
 
     t = sub.add_parser("track", help="circle tracking in simulation (5 cm, 0.1 m/s)")

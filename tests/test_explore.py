@@ -107,17 +107,18 @@ def test_box_ground_truth_and_stiffness_calibration():
     assert np.isclose(effective_stiffness(k, cfg.tool.ball_radius), 20000.0, rtol=0.02)
     door = place_door(be, T0, cfg.tool.ball_radius)
     od = door.origin_world
-    # on the face: 0; 5 mm into the free space (−y): +5 mm
+    # on the inner contour (in the panel's x–y plane): 0; 5 mm to −y at its crest: +5 mm
     assert abs(door.contour_distance(od)) < 1e-9
-    assert np.isclose(door.contour_distance(od + [0.0, -0.005, 0.0]), 0.005, atol=1e-4)
+    crest = od + [0.05, np.interp(0.05, door.xk, door.ck), 0.0]
+    assert np.isclose(door.contour_distance(crest + [0.0, -0.005, 0.0]), 0.005, atol=1e-4)
     # straight lines between 4 support points on the contour miss it by ≥ 5 mm
-    xs = np.array([0.0, 0.06, 0.12, 0.18])
-    ys = np.interp(xs, door.xk, door.hk)
+    xs = np.array([0.01, 0.09, 0.17, 0.21])
+    ys = np.interp(xs, door.xk, door.ck)
     miss = 0.0
     for a in range(3):
         xx = np.linspace(xs[a], xs[a + 1], 50)
         yy = np.interp(xx, xs[a:a + 2], ys[a:a + 2])
-        miss = max(miss, np.max(np.abs(np.interp(xx, door.xk, door.hk) - yy)))
+        miss = max(miss, np.max(np.abs(np.interp(xx, door.xk, door.ck) - yy)))
     assert miss >= 5e-3
 
 

@@ -9,6 +9,12 @@ Progress on stderr; a summary table; with ``--json`` one JSON object as the last
 ``contour_err_max_mm``, ``baseline_contour_err_max_mm`` (door), ``sim_s``, ``wall_s``; on
 failure ``error`` and the phases completed). ``--plot DIR``: Figs. 4.14–4.17-style PNGs.
 Exit code 0 on success, 2 on bad input / a failed phase.
+
+``--backend bcap-sim``: the same job through a b-CAP socket — the runtime streams slvMove
+to an in-process bcap-sim on 127.0.0.1 that simulates the robot (position-streaming
+robots, e.g. ``--robot vs087``); the work-piece, the simulated operator and the ground
+truth for the figures live in the server's simulated world. The JSON then adds
+``backend`` and ``bcap`` (slvMoves, round trip [ms], slave-mode fall-backs, recoveries).
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ def cmd_learn(args) -> int:
     try:
         fig = run_learn(args.program, args.robot, stiffness=args.stiffness,
                         plot_dir=args.plot, on_infeasible=args.on_infeasible,
-                        seed=args.seed)
+                        seed=args.seed, backend=args.backend,
+                        slave_timeout=args.slave_timeout)
     except (ProgramError, PhaseError, SkillError, TrajectoryError, ValueError,
             KeyError) as exc:
         msg = f"{type(exc).__name__}: {exc}"
@@ -55,4 +62,11 @@ def register(subparsers) -> None:
     p.add_argument("--on-infeasible", choices=("refuse", "stretch"), default="refuse",
                    help="a segment Time below the fastest feasible: refuse or stretch")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", choices=("sim", "bcap-sim"), default="sim",
+                   help="transport: sim (in-process) or bcap-sim (b-CAP socket to an "
+                        "in-process server on 127.0.0.1; position-streaming robots, e.g. "
+                        "vs087)")
+    p.add_argument("--slave-timeout", type=float, default=None, metavar="S",
+                   help="[s] bcap-sim's slave-mode watchdog (default 1 s: a lock-step "
+                        "run on a shared machine has cycles slower than 16 ms)")
     p.set_defaults(func=cmd_learn)

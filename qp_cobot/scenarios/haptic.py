@@ -3,8 +3,10 @@ their evaluation against the ground truth, plots like Figs. 4.14–4.17, and the
 (demonstration → exploration → fit → adaptation → reproduction) for ``qp-cobot learn``.
 
 Evaluation only (never seen by the controller): the true normal contact force between
-tool ball and work-piece (:meth:`SimBackend.truth_contact_force`, read once per control
-cycle, a 3-sample median against isolated zero readings of the simulator's contact list),
+tool ball and work-piece (the magnitude of the resultant of the work-piece's contacts on
+the ball, :func:`qp_cobot.sim.workpieces.truth_resultant_force` — frictionless contact: the
+normal force; read once per control cycle, a 3-sample median against isolated zero
+readings of the simulator's contact list),
 the true TCP pose, and the work-piece's true contour (door).
 
 Figures (all in the ``path`` phase of reproduction):
@@ -17,8 +19,11 @@ Figures (all in the ``path`` phase of reproduction):
   reported separately (``..._lateral_...``, ``..._normal_...``); the max is the larger;
 * ``repro_speedup``: mean reproduction path speed (length / Σ Time) / exploration speed;
 * ``contour_err_max_mm``: max distance of the reproduced TCP path from the true contour
-  (door; the plate job's synthetic contour), ``baseline_contour_err_max_mm`` the same
-  for the straight-line path between the support points.
+  (door: the ball centre on the inner contour pressed with 17.5 N,
+  :func:`qp_cobot.sim.workpieces.door_ball_contour`; the plate job's synthetic contour),
+  ``baseline_contour_err_max_mm`` the same for the straight-line path between the support
+  points; door: ``fit_contour_err_max_mm`` for the fitted exploration (before adaptation),
+  ``contour_err_lateral_max_mm`` the reproduced path's distance in the x–y plane only.
 """
 
 from __future__ import annotations
@@ -67,13 +72,26 @@ class TruthRecorder:
     """Per-cycle ground truth while ``skill`` is in its path phase."""
 
     def __init__(self, backend: SimBackend, skill, contact_body: str):
+        import mujoco
+
         self.backend, self.skill, self.body = backend, skill, contact_body
         self.f, self.p, self.t = [], [], []
+        # the resultant of the body's contacts on the ball (the polyline work-pieces touch
+        # it with several contacts, each with its own normal); a geom name: its own force
+        self._resultant = mujoco.mj_name2id(backend.model, mujoco.mjtObj.mjOBJ_BODY,
+                                            contact_body) >= 0
+
+    def _force(self) -> float:
+        if self._resultant:
+            from ..sim.workpieces import truth_resultant_force
+
+            return float(np.linalg.norm(truth_resultant_force(self.backend, self.body)))
+        return self.backend.truth_contact_force(self.body)
 
     def __call__(self, ctx):
         if self.skill.phase == "path":
             self.t.append(ctx.t)
-            self.f.append(self.backend.truth_contact_force(self.body))
+            self.f.append(self._force())
             self.p.append(self.backend.truth_tcp_pose()[:3, 3].copy())
 
     def arrays(self):
@@ -146,7 +164,8 @@ def run_reproduction(rt: Runtime, backend: SimBackend, model: RobotModel, path, 
     if res.status != "done":
         raise PhaseError(f"reproduction stopped in phase {sk.phase!r}: {res.reason}")
     truth = tr.arrays()
-    fig = {"times_s": use, "fastest_feasible_s": fastest}
+    fig = {"times_s": use, "fastest_feasible_s": fastest, "k_est_n_per_m": sk.k_est,
+           "k_a": sk.k_a}
     fig.update(_force_figures(truth, sk, list(sk.starts[1:-1]) + list(step_s)))
     fig.update(_pos_figures(sk, truth))
     L = float(path.length)
@@ -288,7 +307,8 @@ def _job_figures(ad: PhaseResult, rp: PhaseResult, baseline_path, contour, t_sum
            "adapt_force_rms_n": ad.figures.get("force_rms_n"),
            "adapt_lateral_max_mm": ad.figures.get("lateral_max_mm"),
            "adapt_pause_s": ad.figures.get("pause_time_s"),
-           "refit_residual_rms_mm": ad.figures.get("refit_residual_rms_mm")}
+           "refit_residual_rms_mm": ad.figures.get("refit_residual_rms_mm"),
+           "repro_k_est_n_per_m": f.get("k_est_n_per_m")}
     if contour is not None:
         P = rp.truth["p_true"]
         out["contour_err_max_mm"] = float(_contour_dist(P, contour).max() * 1e3)
@@ -301,7 +321,8 @@ def _job_figures(ad: PhaseResult, rp: PhaseResult, baseline_path, contour, t_sum
 # --------------------------------------------------------------------------- plots
 
 
-def plot_job(job: JobResult, out_dir, explored=None, fitted=None) -> list[Path]:
+def plot_job(job: JobResult, out_dir, explored=None, fitted=None,
+             exploration=None) -> list[Path]:
     """Figs. 4.14–4.17 style: 3-D paths, force per task axis (adaptation, reproduction),
     position error over time. Returns the written files."""
     import matplotlib
@@ -313,12 +334,16 @@ def plot_job(job: JobResult, out_dir, explored=None, fitted=None) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     files = []
     ad, rp = job.phases["adaptation"], job.phases["reproduction"]
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
+    fig = plt.figure(figsize=(13, 5))
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    side = fig.add_subplot(1, 3, 2)
+    top = fig.add_subplot(1, 3, 3)
 
     def line(P, label, **kw):
         P = np.asarray(P) * 1e3
         ax.plot(P[:, 0], P[:, 1], P[:, 2], label=label, **kw)
+        side.plot(P[:, 0], P[:, 2], **kw)
+        top.plot(P[:, 0], P[:, 1], **kw)
 
     if explored is not None:
         line(explored, "explored", lw=0.8)
@@ -333,11 +358,34 @@ def plot_job(job: JobResult, out_dir, explored=None, fitted=None) -> list[Path]:
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
     ax.set_zlabel("z [mm]")
-    ax.view_init(elev=75, azim=-90)
+    ax.view_init(elev=25, azim=-60)
     ax.legend(fontsize=8)
+    ax.set_title("TCP (ball centre) paths, world")
+    side.set_xlabel("x [mm]")
+    side.set_ylabel("z [mm]")
+    side.set_title("side view (x–z)")
+    top.set_xlabel("x [mm]")
+    top.set_ylabel("y [mm]")
+    top.set_title("top view (x–y)")
+    fig.tight_layout()
     files.append(out / "paths_3d.png")
     fig.savefig(files[-1], dpi=110)
     plt.close(fig)
+    if exploration is not None and len(exploration):      # Figs. 4.12–4.13 style
+        ex = exploration
+        t = ex.t - ex.t[0]
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for k, (c, nm) in enumerate(zip("bgr", "xyz")):
+            if ex.f_task_raw is not None:
+                ax.plot(t, ex.f_task_raw[:, k], c, lw=0.4, ls="--")
+            ax.plot(t, ex.f_task_filtered[:, k], c, lw=1.6, label=f"task {nm} (filtered)")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("force on the tool [N]")
+        ax.set_title("exploration (5 mm/s): force per task axis (thin dashed: raw)")
+        ax.legend(fontsize=8)
+        files.append(out / "force_exploration.png")
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
     for ph in (ad, rp):
         a = ph.skill.rec.arrays()
         t = a["t"] - a["t"][0]
@@ -403,15 +451,8 @@ def _workpiece(name: str, backend, model, stiffness):
         return wp, "box", None
     if name == "door":
         wp = W.place_door(backend, T0, r, stiffness=stiffness)
-        # ball-centre contour: the face polyline offset by r into the free space (−y)
-        o = wp.origin_world
-        xy = np.column_stack((wp.xk, wp.hk))
-        d = np.gradient(xy, axis=0)
-        nrm = np.column_stack((d[:, 1], -d[:, 0])) / np.linalg.norm(d, axis=1)[:, None]
-        c = xy + r * nrm
-        z = float(T0[2, 3])
-        return wp, "door", np.column_stack((o[0] + c[:, 0], o[1] + c[:, 1],
-                                            np.full(len(c), z)))
+        # ball centre on the inner contour, pressed with the door job's 17.5 N (truth)
+        return wp, "door", W.door_ball_contour(wp, r, force_n=17.5)
     raise PhaseError(f"no simulated work-piece for program {name!r} (box, door)")
 
 
@@ -470,13 +511,31 @@ def _explore(rt, backend, wp, prog):
 
 def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
               plot_dir=None, on_infeasible: str = "refuse", seed: int = 0,
-              save: bool = True, adapt_speed: float = 0.008) -> dict:
+              save: bool = True, adapt_speed: float = 0.008, backend: str = "sim",
+              slave_timeout: float | None = None, _link=None) -> dict:
     """The whole job on a program file (``tasks/<name>.json``; the work-piece is chosen by
     the program's name: box or door): demonstration (box, if the program has no support
     points) → exploration → fit → adaptation → reproduction; the program saved atomically
-    after every phase. Returns the figures (see the module docstring)."""
+    after every phase. Returns the figures (see the module docstring).
+
+    ``backend="bcap-sim"``: the runtime streams through a b-CAP socket to an in-process
+    bcap-sim on 127.0.0.1 (:class:`~qp_cobot.backends.bcap.simlink.BcapSimLink`;
+    position-streaming robots, e.g. vs087); the simulated world (work-piece, operator,
+    ground truth for the figures) is the server's SimBackend. ``slave_timeout`` [s]:
+    bcap-sim's slave-mode watchdog (default 1 s, see the simlink module)."""
     from ..fitting import FittedPath
     from ..program import load_program
+
+    if backend != "sim" and _link is None:
+        from ..backends.bcap.simlink import SCENARIO_SLAVE_TIMEOUT_S, BcapSimLink
+
+        if backend != "bcap-sim":
+            raise ValueError(f"run_learn: backend {backend!r}: 'sim' or 'bcap-sim'")
+        with BcapSimLink(slave_timeout or SCENARIO_SLAVE_TIMEOUT_S) as link:
+            fig = run_learn(program_path, robot, stiffness, plot_dir, on_infeasible, seed,
+                            save, adapt_speed, backend, slave_timeout, _link=link)
+            fig.update(backend=backend, bcap=link.metrics())
+        return fig
 
     w0 = time.perf_counter()
     cfg = load_robot_config(robot)
@@ -485,19 +544,28 @@ def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
     name = program_path.stem
     be = SimBackend(cfg, scene_files=[_scene(name, stiffness)], seed=seed)
     wp, body, contour = _workpiece(name, be, model, stiffness)
-    rt = Runtime(be, model=model)
+    # bcap-sim: the controller streams over the socket; `be` stays the world (evaluation)
+    rt = Runtime(be if _link is None else _link.attach(be), model=model)
     phases, fig = [], {"stiffness_n_per_m": wp.stiffness}
     ppath = program_path if save else None
     if program_path.exists():
         prog = load_program(program_path, cfg, model, force_cap_n=CONTACT_CAP_N)
-    elif name == "box":
+    elif name in ("box", "door"):
         prog = None
     else:
-        raise PhaseError(f"{program_path}: no such program (only the box job can be "
-                         f"demonstrated from scratch)")
+        raise PhaseError(f"{program_path}: no such program (only the box and door jobs can "
+                         f"be taught from scratch)")
     if prog is not None and len(prog.waypoints) < 2 and prog.waypoints:
         raise PhaseError(f"program {prog.name!r}: fewer than 2 points "
                          f"({len(prog.waypoints)})")
+    if name == "door" and (prog is None or not any(w.kind == "support"
+                                                    for w in prog.waypoints)):
+        from .door import door_program
+
+        _progress("teach: the door's 4 support points (the operator's intent: the contour)")
+        prog = door_program(model, wp)
+        _save(prog, ppath, cfg, model, "teach")
+        phases.append("teach")
     if prog is None or not any(w.kind == "support" for w in prog.waypoints):
         from .explore import demonstrate
 
@@ -506,9 +574,11 @@ def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
         _save(prog, ppath, cfg, model, "demonstration")
         phases.append("demonstration")
     idx = check_program(prog)
+    explored_now = None          # ExploredPath of this run's exploration (for the plots)
     if "fit" not in prog.phases:
         _progress("exploration at 5 mm/s with force control ...")
         ex, fitted, f_ex, _ = _explore(rt, be, wp, prog)
+        explored_now = ex
         fig.update(f_ex)
         prog.phases["exploration"] = ex.to_dict()
         prog.phases["exploration_figures"] = f_ex
@@ -540,6 +610,14 @@ def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
                     {"straight": _straight(prog, idx), "contour": contour})
     f = _job_figures(ad, rp, job.data["straight"], contour, sum(times))
     fig.update(f)
+    if contour is not None:    # the fitted exploration, before adaptation (door)
+        P_fit = fitted.position(np.linspace(0.0, fitted.length, 400))
+        fig["fit_contour_err_max_mm"] = float(_contour_dist(P_fit, contour).max() * 1e3)
+        if name == "door":     # in the panel's plane only (x–y; the panel is gently tilted)
+            P_rp = rp.truth["p_true"][:, :2]
+            fig["contour_err_lateral_max_mm"] = float(_contour_dist(
+                np.c_[P_rp, np.zeros(len(P_rp))], np.c_[contour[:, :2],
+                                                         np.zeros(len(contour))]).max() * 1e3)
     prog.phases["reproduction"] = {"figures": _jsonable(f)}
     _save(prog, ppath, cfg, model, "reproduction")
     phases.append("reproduction")
@@ -551,7 +629,7 @@ def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
         ex = prog.phases.get("exploration")
         fig["plots"] = [str(p) for p in plot_job(job, plot_dir, explored=None if ex is None
                                                  else np.asarray(ex["p_world"]),
-                                                 fitted=fitted)]
+                                                 fitted=fitted, exploration=explored_now)]
     return fig
 
 
@@ -573,34 +651,97 @@ def _jsonable(d: dict) -> dict:
     return out
 
 
+#: [N/m] the ends of the 20× contact-stiffness range of ``qp-cobot demo --stiffness-sweep``
+#: (a plastic box wall through the ball transfer unit; the default is 20 kN/m). Below
+#: ~5 kN/m the ball sinks > 4 mm into the simulated polyline (12 mm at the up step's
+#: foot) and the adaptation loses contact there; above ~200 kN/m the 2 mm facets of the
+#: simulated profile ripple the force at ṡ/2 mm (9 Hz at 18 mm/s) by ~1 N
+STIFFNESS_SWEEP = (7500.0, 150000.0)
+
+#: the issue-6 pass criteria of a box job: figure → (comparison, bound)
+PASS_CRITERIA = {"explore_force_rms_n": ("<=", 1.5), "explore_min_force_n": (">", 2.0),
+                 "repro_force_rms_n": ("<=", 1.0), "repro_force_max_err_n": ("<=", 4.0),
+                 "repro_pos_err_max_mm": ("<=", 0.5), "repro_speedup": (">=", 3.0)}
+
+
+def _sweep_row(fig: dict) -> dict:
+    keys = list(PASS_CRITERIA) + ["repro_force_min_n", "repro_k_est_n_per_m", "sim_s",
+                                  "wall_s"]
+    return {k: fig.get(k) for k in keys}
+
+
+def sweep_passed(fig: dict) -> bool:
+    """True if every figure of :data:`PASS_CRITERIA` is present, finite and within bounds."""
+    for k, (op, bound) in PASS_CRITERIA.items():
+        v = fig.get(k)
+        if not isinstance(v, (int, float)) or not math.isfinite(v):
+            return False
+        if not {"<=": v <= bound, ">": v > bound, ">=": v >= bound}[op]:
+            return False
+    return True
+
+
+def _taught_copy(src: Path, dst: Path, robot: str) -> Path | None:
+    """Copy of the program at ``src`` with only what was taught (waypoints, segments): the
+    learned phases (exploration, fit, …) belong to the work-piece they were learned on."""
+    from ..program import load_program, save_program
+
+    if not src.exists():
+        return None
+    cfg = load_robot_config(robot)
+    model = RobotModel(cfg)
+    prog = load_program(src, cfg, model, force_cap_n=CONTACT_CAP_N)
+    prog.phases = {}
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    save_program(prog, dst, cfg, model)
+    return dst
+
+
 def run_demo(json_out: bool = False, stiffness=None, stiffness_sweep: bool = False,
-             program_path=None, plot_dir=None) -> dict:
+             program_path=None, plot_dir=None, robot: str = "ur5",
+             sweep=STIFFNESS_SWEEP) -> dict:
     """The whole box job on UR5 in simulation (for ``qp-cobot demo``): demonstration →
     exploration → fit → adaptation → reproduction. The learned program goes to
-    ``program_path`` (default: a temporary folder). With ``stiffness_sweep`` the job is
-    re-run at the ends of a 20× stiffness range; ``stiffness_range`` [N/m] lists the
-    stiffnesses at which every figure passed."""
+    ``program_path`` (default: a temporary folder). With ``stiffness_sweep`` the same taught
+    program (its waypoints and segments, the learned phases dropped) is learned again at
+    each stiffness of ``sweep`` [N/m] (the ends of the 20× range); ``stiffness_sweep_figures``
+    holds the figures per stiffness and ``stiffness_range`` [N/m] the [lowest, highest]
+    tested stiffness of the contiguous run of passing ones (:func:`sweep_passed`) around the
+    main run's (None if the main run failed)."""
     tmp = Path(tempfile.mkdtemp(prefix="qp_cobot_demo_"))
     path = Path(program_path) if program_path else tmp / "box.json"
-    fig = run_learn(path, "ur5", stiffness=stiffness, plot_dir=plot_dir)
+    fig = run_learn(path, robot, stiffness=stiffness, plot_dir=plot_dir)
     fig["program"] = str(path)
     if stiffness_sweep:
-        ok = []
-        for k in (5000.0, 100000.0):
+        base = float(fig.get("stiffness_n_per_m", 20000.0))
+        per_k = {base: dict(_sweep_row(fig), passed=sweep_passed(fig))}
+        for k in sweep:
+            k = float(k)
+            if k == base:
+                continue
             _progress(f"stiffness sweep: {k:.0f} N/m")
+            dst = tmp / f"box_{int(k)}" / "box.json"
             try:
-                f = run_learn(tmp / f"box_{int(k)}" / "box.json", "ur5", stiffness=k)
-                good = (f["repro_force_rms_n"] <= 1.0 and f["repro_pos_err_max_mm"] <= 0.5
-                        and f.get("explore_force_rms_n", 0) <= 1.5)
+                if _taught_copy(path, dst, robot) is None:
+                    raise PhaseError(f"{path}: no program to re-learn")
+                f = run_learn(dst, robot, stiffness=k)
+                per_k[k] = dict(_sweep_row(f), passed=sweep_passed(f))
             except Exception as exc:  # noqa: BLE001  (a failing end of the range is a result)
-                _progress(f"  {k:.0f} N/m failed: {exc}")
-                good = False
-            if good:
-                ok.append(k)
-            fig[f"sweep_{int(k)}_ok"] = good
-        base = fig.get("stiffness_n_per_m", 20000.0)
-        ks = sorted(set(ok + [base]))
-        fig["stiffness_range"] = [ks[0], ks[-1]]
+                _progress(f"  {k:.0f} N/m failed: {type(exc).__name__}: {exc}")
+                per_k[k] = {"passed": False, "error": f"{type(exc).__name__}: {exc}"}
+            _progress(f"  {k:.0f} N/m: {'passed' if per_k[k]['passed'] else 'FAILED'}")
+        ks = sorted(per_k)
+        i = ks.index(base)
+        if not per_k[base]["passed"]:
+            fig["stiffness_range"] = None
+        else:
+            lo = hi = i
+            while lo > 0 and per_k[ks[lo - 1]]["passed"]:
+                lo -= 1
+            while hi < len(ks) - 1 and per_k[ks[hi + 1]]["passed"]:
+                hi += 1
+            fig["stiffness_range"] = [ks[lo], ks[hi]]
+        fig["stiffness_sweep_figures"] = {f"{k:.0f}": v for k, v in per_k.items()}
     if json_out:
         import json
 
