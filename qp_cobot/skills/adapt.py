@@ -36,7 +36,14 @@ Phases (:class:`ContactPath`, shared with reproduction): ``goto`` (jerk-limited 
 ``approach_mm`` off p(0) along −z_task, via ``clear_mm`` up and across) → ``tare`` (average the free-air force: the
 sensor bias, removed from then on) → ``touch`` (force-controlled approach at
 ``touch_speed`` until the force holds; no contact within ``touch_max_mm`` → SkillError
-"no surface") → ``path`` → ``detach`` (back off along −z_task) → done.
+"no surface"; on the way the loop stiffness k̂ [N/m] is estimated from the force over the
+commanded normal travel and caps K_a at K_s ω_max / k̂) → ``path`` → ``detach`` (back off
+along −z_task) → done.
+
+Gains: the defaults (K_a = 0.06, K_s = 60, K_f = 100 1/s) hold the box job's figures
+unchanged for contact stiffnesses of 7.5–150 kN/m (tests/test_stiffness_robustness.py);
+the loop the force law acts on is the contact in series with the robot's servo, so its
+stiffness k̂ only spans ≈ 5–40 kN/m over that range (UR5).
 """
 
 from __future__ import annotations
@@ -50,6 +57,7 @@ from scipy.interpolate import make_interp_spline, make_splrep
 from scipy.spatial.transform import Rotation
 
 from ..qp import FrameTask
+from ..qp._kernels import lerp_ortho as _lerp_ortho
 from ..runtime import Skill, SkillError, SkillStatus, WrappedSkill
 from ..trajectory import CartesianPTP, TrajectoryError
 
@@ -119,16 +127,22 @@ class SplinePath:
         out = cls(S, P, Rs, segs, smooth_m=1e-6)
         return out
 
-    def _clip(self, s: float) -> float:
-        return min(max(float(s), 0.0), self.length)
+    def _clip(self, s):
+        if np.ndim(s) == 0:
+            return min(max(float(s), 0.0), self.length)
+        return np.clip(np.asarray(s, float), 0.0, self.length)
 
-    def position(self, s: float) -> np.ndarray:
+    def position(self, s) -> np.ndarray:
+        """[m] world position at s (scalar → (3,), array → (n, 3))."""
         s = self._clip(s)
-        return np.array([f(s) for f in self._sp])
+        return np.stack([f(s) for f in self._sp], axis=-1)
 
-    def rotation(self, s: float) -> np.ndarray:
+    def rotation(self, s) -> np.ndarray:
+        """R_world_tcp at s (scalar → 3×3, array → (n, 3, 3))."""
         s = self._clip(s)
-        return self._R0 @ Rotation.from_rotvec([f(s) for f in self._sr]).as_matrix()
+        rv = np.stack([f(s) for f in self._sr], axis=-1)
+        R = self._R0 @ Rotation.from_rotvec(np.atleast_2d(rv)).as_matrix()
+        return R[0] if np.ndim(s) == 0 else R
 
     def pose(self, s: float) -> np.ndarray:
         T = np.eye(4)
@@ -136,14 +150,14 @@ class SplinePath:
         T[:3, 3] = self.position(s)
         return T
 
-    def derivative(self, s: float) -> np.ndarray:
-        """dp/ds (world) [m/m]."""
+    def derivative(self, s) -> np.ndarray:
+        """dp/ds (world) [m/m] (scalar → (3,), array → (n, 3))."""
         s = self._clip(s)
-        return np.array([f.derivative()(s) for f in self._sp])
+        return np.stack([f.derivative()(s) for f in self._sp], axis=-1)
 
-    def tangent(self, s: float) -> np.ndarray:
+    def tangent(self, s) -> np.ndarray:
         d = self.derivative(s)
-        return d / max(float(np.linalg.norm(d)), 1e-12)
+        return d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
 
     def omega_per_s(self, s: float, ds: float = 1e-4) -> np.ndarray:
         """dω/ds: angular velocity (world) per unit path speed [rad/m] (finite difference)."""
@@ -213,14 +227,16 @@ class PathTable:
         n = max(math.ceil(self.length / ds), 2) + 1
         self.s = np.linspace(0.0, self.length, n)
         self.h = self.s[1] - self.s[0]
-        T = [path.pose(x) for x in self.s]
-        self.P = np.array([x[:3, 3] for x in T])
-        self.Rm = np.array([x[:3, :3] for x in T])
-        tg = np.array([path.tangent(x) for x in self.s])
+        self.P, self.Rm, tg = _sample_path(path, self.s)
         self.Tg = tg / np.linalg.norm(tg, axis=1, keepdims=True)
-        W = [path_omega_per_s(path, x) for x in self.s]
-        self.W = np.array(W)
-        self.F = np.array([task_frame(path, x) for x in self.s])
+        # dω/ds [rad/m] (world): central difference of the rotation, ds_fd = 1e-4 m
+        a = np.clip(self.s - 1e-4, 0.0, self.length)
+        b = np.clip(self.s + 1e-4, 0.0, self.length)
+        Ra, Rb = _sample_path(path, a)[1], _sample_path(path, b)[1]
+        rv = Rotation.from_matrix(np.einsum("nji,njk->nik", Ra, Rb)).as_rotvec()
+        self.W = np.einsum("nij,nj->ni", Ra, rv) / np.maximum(b - a, 1e-12)[:, None]
+        self.W[b <= a] = 0.0
+        self.F = _task_frames(self.Rm, self.Tg, self.s)
 
     def _iu(self, s):
         u = min(max(float(s), 0.0), self.length) / self.h
@@ -249,7 +265,7 @@ class PathTable:
 
     def rotation(self, s):
         i, a = self._iu(s)
-        return self._ortho(self.Rm[i] + a * (self.Rm[i + 1] - self.Rm[i]))
+        return _lerp_ortho(self.Rm, i, a)
 
     def pose(self, s):
         T = np.eye(4)
@@ -259,10 +275,40 @@ class PathTable:
 
     def frame(self, s):
         i, a = self._iu(s)
-        return self._ortho(self.F[i] + a * (self.F[i + 1] - self.F[i]))
+        return _lerp_ortho(self.F, i, a)
 
     def __repr__(self) -> str:
         return f"PathTable({self.source!r}, {len(self.s)} samples)"
+
+
+def _sample_path(path, ss: np.ndarray):
+    """(P (n,3) [m], R (n,3,3), dp/ds (n,3)) of ``path`` at the arc lengths ``ss``
+    (world frame): one vectorised spline evaluation when the path takes arrays."""
+    try:
+        P = np.asarray(path.position(ss), float)
+        R = np.asarray(path.rotation(ss), float)
+        tg = np.asarray(path.tangent(ss), float)
+        if P.shape == (len(ss), 3) and R.shape == (len(ss), 3, 3) and tg.shape == P.shape:
+            return P, R, tg
+    except (TypeError, ValueError):
+        pass
+    T = [path.pose(x) for x in ss]
+    return (np.array([x[:3, 3] for x in T]), np.array([x[:3, :3] for x in T]),
+            np.array([path.tangent(x) for x in ss]))
+
+
+def _task_frames(R: np.ndarray, tangent: np.ndarray, ss) -> np.ndarray:
+    """:func:`task_frame` for many samples: R (n,3,3) TCP rotations, tangent (n,3) unit."""
+    x = tangent
+    a = R[:, :, 2]
+    z = a - x * np.einsum("ni,ni->n", a, x)[:, None]
+    nz = np.linalg.norm(z, axis=1)
+    if np.any(nz < 1e-6):
+        i = int(np.argmax(nz < 1e-6))
+        raise AdaptError(f"task frame at s = {ss[i] * 1e3:.1f} mm: the tool axis is along "
+                         f"the path tangent")
+    z = z / nz[:, None]
+    return np.stack((x, np.cross(z, x), z), axis=2)
 
 
 def task_frame(path, s: float) -> np.ndarray:
@@ -310,9 +356,10 @@ class ContactRecord:
 @dataclass
 class ContactParams:
     force_n: float = 17.5          # [N] F_des (per segment: ``forces``)
-    k_a: float = 0.036             # [m/(N·s²)] (4.4) K_a
+    k_a: float = 0.06              # [m/(N·s²)] (4.4) K_a (the same on any work-piece of
+                                   #       7.5–150 kN/m: tests/test_stiffness_robustness.py)
     k_s: float = 60.0              # [1/s] (4.4) K_s  (steady gain K_a/K_s [m/(N·s)])
-    lowpass_gain: float = 60.0     # [1/s] K_f of the skill's force filter (4.1)
+    lowpass_gain: float = 100.0    # [1/s] K_f of the skill's force filter (4.1)
     v_c_max: float = 0.02          # [m/s] bound on the force correction v_c
     pose_gain: float = 15.0        # [1/s] pose feedback (forward, orientation, lateral)
     approach_mm: float = 5.0       # [mm] start this far off p(0) along −z_task
@@ -329,6 +376,10 @@ class ContactParams:
     normal_pos_gain: float = 0.0   # [1/s] K_n: + K_n (p(s) − p)·z_task in v_z (the learned
                                    #       path's depth; 0 = pure force control (4.4))
     tare_s: float = 0.3            # [s] averaging of the free-air force (bias) off p(0)
+    loop_bandwidth_max: float = 60.0  # [rad/s] ω_max: K_a ≤ K_s ω_max / k̂, k̂ [N/m] the loop
+                                   #       stiffness estimated in the touch phase (force over
+                                   #       commanded normal travel): the force loop's crossover
+                                   #       k̂ K_a / K_s never exceeds ω_max (0 = no cap)
 
     def validate(self) -> None:
         for k, v in asdict(self).items():
@@ -367,6 +418,8 @@ class ContactPath(Skill):
         self.forces = [float(x) for x in f]
         self.rec = ContactRecord()
         self.phase = "goto"
+        self.k_a = float(self.params.k_a)        # [m/(N·s²)] K_a of (4.4) in use
+        self.k_est = float("nan")                # [N/m] loop stiffness (touch phase)
         self._f_low, self._f_k = None, -1
         self.bias_world = np.zeros(3)    # [N] tare: force left in free air (sensor bias)
         self.s = 0.0
@@ -435,6 +488,8 @@ class ContactPath(Skill):
         self._v_c = 0.0
         self._hold = 0.0
         self._lost = 0.0
+        self._z_cmd = self._z_cmd_low = 0.0      # [m] commanded normal travel (touch)
+        self._k_pts: list = []
         self._set_frame(R)
         self.pose_task.weight = 0.0
         self.lateral_task.weight = 0.0
@@ -457,12 +512,30 @@ class ContactPath(Skill):
         return -float(self._f(ctx) @ R[:, 2])
 
     def _force_law(self, ctx, R, f_des) -> float:
-        """(4.4) force correction v_c [m/s] along z_task."""
+        """(4.4) force correction v_c [m/s] along z_task, K_a = ``self.k_a`` (the fixed
+        ``params.k_a`` until the touch phase estimated the stiffness, see
+        :meth:`_estimate_stiffness`)."""
         p = self.params
         e = f_des - self._f_press(ctx, R)
-        self._v_c += (p.k_a * e - p.k_s * self._v_c) * ctx.dt
+        self._v_c += (self.k_a * e - p.k_s * self._v_c) * ctx.dt
         self._v_c = float(np.clip(self._v_c, -p.v_c_max, p.v_c_max))
         return self._v_c
+
+    def _estimate_stiffness(self) -> None:
+        """k̂ [N/m]: slope of the pressing force over the commanded normal travel while the
+        force rose from 20 % to 90 % of F_des in the touch phase (the loop stiffness:
+        contact and robot servo in series, what the force law (4.4) acts on; only the F/T
+        sensor and the commands are used). With ``loop_bandwidth_max`` > 0, K_a is capped
+        at K_s ω_max / k̂: on a surface stiffer than the tested range the loop's crossover
+        stays at ω_max instead of growing with the stiffness."""
+        p = self.params
+        pts = np.asarray(self._k_pts, float).reshape(-1, 2)
+        k = float("nan")
+        if len(pts) >= 4 and np.ptp(pts[:, 0]) > 1e-7:
+            k = float(np.polyfit(pts[:, 0], pts[:, 1], 1)[0])
+        self.k_est = k
+        if p.loop_bandwidth_max > 0 and np.isfinite(k) and k > 0:
+            self.k_a = float(min(p.k_a, p.k_s * p.loop_bandwidth_max / k))
 
     # subclasses: advance s, lateral term
     def advance(self, ctx, R) -> float:
@@ -515,15 +588,23 @@ class ContactPath(Skill):
         R = task_frame(self.path, self.s)
         if self.phase == "touch":
             f_des = self.f_des(0.0)
+            fp = self._f_press(ctx, R)
+            # stiffness samples: the commanded normal travel, low-passed like the force
+            # (4.1) so that both carry the same filter lag, against the pressing force
+            kf = min(p.lowpass_gain * ctx.dt, 1.0)
+            self._z_cmd_low += kf * (self._z_cmd - self._z_cmd_low)
+            if 0.2 * f_des < fp < 0.9 * f_des:
+                self._k_pts.append((self._z_cmd_low, fp))
             v = self._force_law(ctx, R, f_des)
             v = float(min(v, p.touch_speed))
             self._v_c = v
+            self._z_cmd += v * ctx.dt                        # [m] commanded travel
             self.normal_task.set_velocity(np.array([0, 0, v, 0, 0, 0.0]))
             self.lateral_task.set_velocity(self._hold_y(ctx, R))
             travel = float((ctx.model.p_world("tcp") - self._touch_z0) @ R[:, 2])
-            fp = self._f_press(ctx, R)
             self._hold = self._hold + ctx.dt if abs(fp - f_des) < 0.2 * f_des else 0.0
             if self._hold >= p.touch_hold_s:
+                self._estimate_stiffness()
                 self.phase, self._t_phase = "path", ctx.t
             elif travel > p.touch_max_mm * 1e-3:
                 raise AdaptError(f"{self.name}: no surface under the first contact point: no "
@@ -601,7 +682,8 @@ class ContactPath(Skill):
         err = fz - np.array([self.f_des(s) for s in a["s"]])
         return {"phase": self.phase, "path_time_s": float(a["t"][-1] - a["t"][0]),
                 "sensor_force_rms_err_n": float(np.sqrt(np.mean(err ** 2))),
-                "sensor_force_min_n": float(fz.min())}
+                "sensor_force_min_n": float(fz.min()),
+                "k_est_n_per_m": self.k_est, "k_a": self.k_a}
 
 
 class AdaptPath(ContactPath):
