@@ -135,7 +135,7 @@ def cmd_demo(args) -> int:
             print(json.dumps({"error": msg, "program": str(prog)}))
         return 2
     print(summary_table({k: v for k, v in fig.items() if k != "plots"}))
-    _progress(f"  learned program: {prog}")
+    _progress(f"  learned program: {fig.get('program', prog)}")
     for p in fig.get("plots", []):
         _progress(f"  plot: {p}")
     _progress(f"  {fig['sim_s']:.1f} s simulated in {fig['wall_s']:.1f} s wall "

@@ -51,6 +51,7 @@ import numpy as np
 from .backends.base import Backend, BackendError, JointState
 from .monitor import CycleOverrun, ForceCap, SensorDropout, SensorMonitor
 from .qp import Controller, DampingTask, PostureTask, QPError, Task, decelerate, standard_limits
+from .qp._kernels import command_violations as _command_violations
 from .qp.limits import Limit
 from .robot_model import RobotModel
 from .wrench import SensorFault, WrenchPipeline, WrenchState
@@ -188,6 +189,7 @@ class Runtime:
             overrun_s = self.backend.period if self.backend.realtime else None
         self.overrun_s = overrun_s
         self._enabled = True
+        self._amax_dt = None        # (dt, a_max·dt [rad/s], v_max [rad/s]) for the checks
 
     def set_enabled(self, enabled: bool) -> None:
         """Enable / disable the control loop (see the module docstring)."""
@@ -220,9 +222,11 @@ class Runtime:
     def _check_command(self, dq: np.ndarray, dq_prev: np.ndarray, dt: float) -> int:
         """Count limit violations of a command (tolerance 1e-9 relative)."""
         cfg = self.cfg
-        viol = int(np.any(np.abs(dq) > cfg.v_max * (1 + 1e-9) + 1e-12))
-        viol += int(np.any(np.abs(dq - dq_prev) > cfg.a_max * dt * (1 + 1e-9) + 1e-12))
-        return viol
+        if self._amax_dt is None or self._amax_dt[0] != dt:
+            self._amax_dt = (dt, np.ascontiguousarray(cfg.a_max * dt, dtype=float),
+                             np.ascontiguousarray(cfg.v_max, dtype=float))
+        _, amax_dt, v_max = self._amax_dt
+        return _command_violations(dq, dq_prev, v_max, amax_dt, 1e-9, 1e-12)
 
     def _timing(self, dt: float, starts: list, cycle_us: list, result: RunResult) -> dict:
         """Deadline figures of the run (:func:`qp_cobot.realtime.loop_timing`)."""

@@ -46,3 +46,37 @@ def test_braking_bound_discrete_stop():
             s += v * dt
             v = max(v - a * dt, 0.0)
         assert s <= d + 1e-12
+
+
+def test_rotate_twist_rows_matches_numpy():
+    rng = np.random.default_rng(6)
+    for order in ("C", "F"):
+        J = np.asarray(rng.normal(size=(6, 7)), order=order)
+        R = np.asarray(pin.exp3(rng.normal(size=3)), order=order)
+        out = np.empty((6, 7))
+        K.rotate_twist_rows(J, R, out)
+        assert np.allclose(out, np.vstack((R.T @ J[:3], R.T @ J[3:])), atol=1e-14)
+
+
+def test_lerp_ortho_is_a_rotation_keeping_x():
+    rng = np.random.default_rng(7)
+    F = np.stack([pin.exp3(rng.normal(scale=0.05, size=3)) for _ in range(2)])
+    for a in (0.0, 0.3, 1.0):
+        R = K.lerp_ortho(F, 0, a)
+        M = F[0] + a * (F[1] - F[0])
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-14) and np.linalg.det(R) > 0
+        assert np.allclose(R[:, 0], M[:, 0] / np.linalg.norm(M[:, 0]), atol=1e-14)
+        assert np.allclose(R, F[0] if a == 0.0 else R, atol=1e-14)
+
+
+def test_command_violations_counts_velocity_and_acceleration():
+    v_max = np.array([1.0, 2.0])
+    a_dt = np.array([0.1, 0.1])
+    z = np.zeros(2)
+    assert K.command_violations(np.array([1.0, 0.0]), np.array([0.95, 0.0]), v_max, a_dt,
+                                1e-9, 1e-12) == 0
+    assert K.command_violations(np.array([1.01, 0.0]), np.array([0.95, 0.0]), v_max, a_dt,
+                                1e-9, 1e-12) == 1          # velocity only
+    assert K.command_violations(np.array([0.5, 0.0]), z, v_max, a_dt, 1e-9, 1e-12) == 1
+    assert K.command_violations(np.array([1.5, 0.0]), z, v_max, a_dt, 1e-9, 1e-12) == 2
+    assert K.command_violations(np.array([np.nan, 0.0]), z, v_max, a_dt, 1e-9, 1e-12) == 2

@@ -298,14 +298,17 @@ def test_fused_joint_limits_equal_separate_limits():
         assert np.allclose(lo, sep.lb, atol=1e-12) and np.allclose(hi, sep.ub, atol=1e-12)
 
 
+@pytest.mark.parametrize("expressed", ["world", "task", "local"])
 @pytest.mark.parametrize("with_target", [True, False])
-def test_fused_assembly_equals_generic(with_target):
-    """The compiled frame+posture fast path gives the generic per-task solution."""
+def test_fused_assembly_equals_generic(with_target, expressed):
+    """The compiled frame+posture fast path gives the generic per-task solution, with the
+    frame task's rows in world, a (moving) task frame, or the frame's own axes."""
     cfg = load_robot_config("ur5")
     model = RobotModel(cfg)
     rng = np.random.default_rng(11)
     frame = FrameTask("tcp", weight=[1, 1, 1, 0.5, 0.5, 0.5], position_gain=20,
-                      orientation_gain=10)
+                      orientation_gain=10, expressed_in="local" if expressed == "local"
+                      else "world")
     posture = PostureTask(cfg.home, weight=0.05, gain=2.0)
     extra = PostureTask(cfg.home + 0.1, weight=0.02, gain=1.0, name="extra")
     tasks = [frame, posture, extra, DampingTask(1e-3)]
@@ -320,6 +323,8 @@ def test_fused_assembly_equals_generic(with_target):
         T = model.T_world("tcp").copy()
         T[:3, 3] += rng.normal(scale=0.01, size=3)
         T[:3, :3] = T[:3, :3] @ pin.exp3(rng.normal(scale=0.1, size=3))
+        if expressed == "task":
+            frame.set_task_frame(pin.exp3(rng.normal(scale=1.0, size=3)))
         if with_target:
             frame.set_target(T, rng.normal(scale=0.05, size=6))
         else:
@@ -327,6 +332,9 @@ def test_fused_assembly_equals_generic(with_target):
         posture.set_target(cfg.home, rng.normal(scale=0.01, size=cfg.nq))
         a = fast.solve(dq_prev, cfg.period)
         ref_a = frame.reference.copy()
+        twist_a = frame.commanded_twist(a)
         b = slow.solve(dq_prev, cfg.period)
         assert np.allclose(a, b, atol=1e-10)
         assert np.allclose(ref_a, frame.reference, atol=1e-12)
+        assert np.allclose(twist_a, frame.commanded_twist(a), atol=1e-12)
+        assert frame.expressed_in == expressed

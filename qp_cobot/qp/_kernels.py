@@ -87,6 +87,21 @@ def lerp_ortho(F, i, a):
 
 
 @numba.njit(cache=True, fastmath=False)
+def command_violations(dq, dq_prev, v_max, a_max_dt, rel_tol, abs_tol) -> int:
+    """Limit violations of one command: 1 if any |q̇_j| > v_max_j (velocity), plus 1 if
+    any |q̇_j − q̇_prev_j| > a_max_j·dt (acceleration), with tolerance
+    bound·(1 + rel_tol) + abs_tol. A NaN counts as a violation of both."""
+    vel = 0
+    acc = 0
+    for j in range(dq.shape[0]):
+        if not (abs(dq[j]) <= v_max[j] * (1.0 + rel_tol) + abs_tol):
+            vel = 1
+        if not (abs(dq[j] - dq_prev[j]) <= a_max_dt[j] * (1.0 + rel_tol) + abs_tol):
+            acc = 1
+    return vel + acc
+
+
+@numba.njit(cache=True, fastmath=False)
 def add_weighted_normal(H, f, J, w2, v):
     """H += Jᵀ diag(w2) J;  f −= Jᵀ diag(w2) v   (one least-squares task ‖W(Jq̇ − v)‖²)."""
     m, n = J.shape
@@ -235,6 +250,57 @@ def frame_posture_normal(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
 
 
 @numba.njit(cache=True, fastmath=False)
+def frame_posture_normal_rot(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
+                             use_posture, q_t, q, k_p, dq_ff_p, w2p, diag, err, vf, vp,
+                             R_E, J_E):
+    """:func:`frame_posture_normal` with the frame task expressed in a frame E
+    (R_E = R_world_E, e.g. a moving task frame): rows J_E = blockdiag(R_Eᵀ, R_Eᵀ) J
+    (written to J_E), reference vf = ff + blockdiag(R_Eᵀ, R_Eᵀ) (gains ⊙ e_world) with the
+    feed-forward ff and the weights w2f in E coordinates. Same H, f, vp, err outputs."""
+    n = J.shape[1]
+    for i in range(n):
+        for r in range(3):
+            a = 0.0
+            b = 0.0
+            for k in range(3):
+                a += R_E[k, r] * J[k, i]
+                b += R_E[k, r] * J[3 + k, i]
+            J_E[r, i] = a
+            J_E[3 + r, i] = b
+    if use_target:
+        fb = np.empty(6)
+        pose_feedback(p_t, R_t, p, R, gains, np.zeros(6), err, fb)    # world
+        for r in range(3):
+            a = 0.0
+            b = 0.0
+            for k in range(3):
+                a += R_E[k, r] * fb[k]
+                b += R_E[k, r] * fb[3 + k]
+            vf[r] = ff[r] + a
+            vf[3 + r] = ff[3 + r] + b
+    else:
+        for r in range(6):
+            vf[r] = ff[r]
+    return frame_posture_normal(H, f, J_E, p, R, False, p_t, R_t, gains, vf, w2f,
+                                use_posture, q_t, q, k_p, dq_ff_p, w2p, diag, err, vf, vp)
+
+
+@numba.njit(cache=True, fastmath=False)
+def rotate_twist_rows(J, R_E, J_E):
+    """J_E = blockdiag(R_Eᵀ, R_Eᵀ) J: a world-aligned 6×n Jacobian's rows in frame E."""
+    n = J.shape[1]
+    for i in range(n):
+        for r in range(3):
+            a = 0.0
+            b = 0.0
+            for k in range(3):
+                a += R_E[k, r] * J[k, i]
+                b += R_E[k, r] * J[3 + k, i]
+            J_E[r, i] = a
+            J_E[3 + r, i] = b
+
+
+@numba.njit(cache=True, fastmath=False)
 def speed2(J, dq) -> float:
     """‖J[:3] q̇‖² — the squared linear speed of a frame (world-aligned Jacobian)."""
     s = 0.0
@@ -259,21 +325,41 @@ def stack_bounds(lb, ub, lo, hi, bl, bu):
 
 
 def warm_up() -> None:
-    """Compile (or load from cache) every kernel once."""
+    """Compile (or load from numba's cache) every kernel once, for the argument layouts
+    the hot path passes: pinocchio's rotations and Jacobians are Fortran-ordered, targets
+    are views of a 4×4 pose (non-contiguous), rotated Jacobians C-ordered, and squared
+    weights of one-row tasks read-only broadcasts."""
     z = np.zeros(2)
+    z3 = np.zeros(3)
+    z6 = np.zeros(6)
     joint_box(z, z, 0.01, -np.ones(2), np.ones(2), np.ones(2), np.ones(2), 0.1,
               z.copy(), z.copy(), z.copy(), z.copy())
     joint_box_packed(z, z, 0.01, np.ones((4, 2)), 0.1, np.zeros((4, 2)))
     lerp_ortho(np.stack((np.eye(3), np.eye(3))), 0, 0.5)
-    add_weighted_normal(np.zeros((2, 2)), np.zeros(2), np.eye(2), np.ones(2), z)
-    z3 = np.zeros(3)
-    pose_feedback(z3, np.eye(3), z3, np.eye(3), np.ones(6), np.zeros(6), np.zeros(6),
-                  np.zeros(6))
-    z6 = np.zeros(6)
-    speed2(np.zeros((6, 2)), z)
+    command_violations(z, z, np.ones(2), np.ones(2), 1e-9, 1e-12)
     stack_bounds(z, z, z, z, np.zeros(4), np.zeros(4))
-    frame_posture_normal(np.zeros((2, 2)), np.zeros(2), np.zeros((6, 2)), z3, np.eye(3), True,
-                         z3, np.eye(3), z6, z6, np.ones(6), True, z, z, 1.0, z, 0.01, 0.0,
-                         np.zeros(6), np.zeros(6), np.zeros(2))
-    compensate_wrench(z3, z3, np.eye(3), z3, np.zeros(6), z3, np.zeros((2, 3)), 0.1, False,
-                      np.zeros((4, 3)))
+    for w2 in (np.ones(2), np.broadcast_to(np.ones(1), (2,)), np.broadcast_to(np.ones(1), (1,))):
+        m = len(w2)
+        add_weighted_normal(np.zeros((2, 2)), np.zeros(2), np.zeros((m, 2)), w2, np.zeros(m))
+    T = np.eye(4)
+    targets = ((z3, np.eye(3)), (T[:3, 3], T[:3, :3]))       # C, and views of a 4×4
+    for order in ("C", "F"):
+        R = np.asarray(np.eye(3), order=order)
+        J = np.zeros((6, 2), order=order)
+        speed2(J, z)
+        rotate_twist_rows(J, R, np.zeros((6, 2)))
+        rotate_twist_rows(J, np.eye(3), np.zeros((6, 2)))
+        compensate_wrench(z3, z3, R, z3, np.zeros(6), z3, np.zeros((2, 3)), 0.1, False,
+                          np.zeros((4, 3)))
+        for p_t, R_t in targets:
+            pose_feedback(p_t, R_t, z3, R, np.ones(6), z6, np.zeros(6), np.zeros(6))
+            for J_ in (J, np.zeros((6, 2))):
+                frame_posture_normal(np.zeros((2, 2)), np.zeros(2), J_, z3, R, True, p_t, R_t,
+                                     z6, z6, np.ones(6), True, z, z, 1.0, z, 0.01, 0.0,
+                                     np.zeros(6), np.zeros(6), np.zeros(2))
+            for R_E in (np.eye(3), R):
+                for J_ in (J, np.zeros((6, 2))):
+                    frame_posture_normal_rot(np.zeros((2, 2)), np.zeros(2), J_, z3, R, True,
+                                             p_t, R_t, z6, z6, np.ones(6), True, z, z, 1.0, z,
+                                             0.01, 0.0, np.zeros(6), np.zeros(6),
+                                             np.zeros(2), R_E, np.zeros((6, 2)))

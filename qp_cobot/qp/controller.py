@@ -21,6 +21,7 @@ import numpy as np
 from ..robot_model import RobotModel
 from ._kernels import add_weighted_normal as _add_normal
 from ._kernels import frame_posture_normal as _fused_normal
+from ._kernels import frame_posture_normal_rot as _fused_normal_rot
 from .limits import _INNER as INNER_RATIO
 from .limits import INF, Limit, TcpSpeedLimit
 from .solvers import QPError, QPSolver, make_solver
@@ -76,7 +77,7 @@ class Controller:
         scalar-weight PostureTask are assembled by one compiled kernel; every other task
         goes through the generic per-task loop."""
         i_f = next((i for i, t in enumerate(self.tasks) if type(t) is FrameTask
-                    and t.expressed_in == "world" and t.n_rows == 6), None)
+                    and t.n_rows == 6), None)
         i_p = next((i for i, t in enumerate(self.tasks) if type(t) is PostureTask
                     and np.ndim(t.weight) == 0), None)
         if i_f is None:
@@ -151,7 +152,26 @@ class Controller:
             p, R = model.frame_pose(ft._fid)
             tgt = ft.T_world_target is not None
             vf = np.empty(6)
-            if pt is not None:
+            ei = ft.expressed_in
+            if ei != "world":
+                # rows in a frame E (a moving task frame, or the frame's own axes)
+                R_E = R if ei == "local" else ft._R_world_task
+                J_E = np.empty((6, self.n))
+                vp = np.empty(self.n)
+                use_p = pt is not None
+                ok = _fused_normal_rot(H, f, J, p, R, tgt, ft._p_target if tgt else _Z3,
+                                       ft._R_target if tgt else _I3, ft._gains, ft.twist_ff,
+                                       ft.w2(6), use_p, pt.q_target if use_p else q, q,
+                                       pt.gain if use_p else 0.0,
+                                       self._zero_n if not use_p or pt.dq_ff is None
+                                       else pt.dq_ff,
+                                       pt.weight * pt.weight if use_p else 0.0, diag,
+                                       ft.error, vf, vp, R_E, J_E)
+                if use_p:
+                    pt.reference = vp
+                    jac[i_p] = None
+                J = J_E
+            elif pt is not None:
                 vp = np.empty(self.n)
                 ok = _fused_normal(H, f, J, p, R, tgt, ft._p_target if tgt else _Z3,
                                    ft._R_target if tgt else _I3, ft._gains, ft.twist_ff,

@@ -20,6 +20,7 @@ import pinocchio as pin
 
 from ..robot_model import RobotModel
 from ._kernels import pose_feedback as _pose_feedback
+from ._kernels import rotate_twist_rows as _rotate_twist_rows
 
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 
@@ -184,12 +185,14 @@ class FrameTask(Task):
             _pose_feedback(self._p_target, self._R_target, p, R_frame, self._gains,
                            self._zero6 if R is not None else self.twist_ff, e, v)
             if R is not None:                   # feedback (world) → task frame, then + ff
-                v = self.twist_ff + np.concatenate((R.T @ v[:3], R.T @ v[3:]))
+                RT = R.T
+                v = self.twist_ff + np.concatenate((RT @ v[:3], RT @ v[3:]))
         else:
             v = self.twist_ff
         if R is not None:
-            RT = R.T
-            J = np.vstack((RT @ J[:3], RT @ J[3:]))
+            J_E = np.empty(J.shape)
+            _rotate_twist_rows(J, R, J_E)       # blockdiag(Rᵀ, Rᵀ) J
+            J = J_E
         self._J6 = J
         if self.n_rows == 6:
             return J, v

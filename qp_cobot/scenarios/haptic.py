@@ -509,6 +509,31 @@ def _explore(rt, backend, wp, prog):
     return ex, fit_path(ex), fig, res
 
 
+def _taught_on(path: Path) -> str | None:
+    """The robot a program file names (None if there is no readable file)."""
+    import json
+
+    try:
+        robot = json.loads(path.read_text()).get("robot")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return robot if isinstance(robot, str) else None
+
+
+def _preload() -> float:
+    """[s] One-time process start-up the job needs, done before its clock starts: the
+    compiled kernels loaded from numba's cache and the libraries imported lazily (toppra,
+    which imports matplotlib). ``wall_s`` is the job itself; ``startup_s`` this."""
+    t0 = time.perf_counter()
+    import toppra  # noqa: F401
+
+    from ..qp import _kernels
+    from ..sim import workpieces
+    _kernels.warm_up()
+    workpieces.warm_up()
+    return time.perf_counter() - t0
+
+
 def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
               plot_dir=None, on_infeasible: str = "refuse", seed: int = 0,
               save: bool = True, adapt_speed: float = 0.008, backend: str = "sim",
@@ -537,6 +562,7 @@ def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
             fig.update(backend=backend, bcap=link.metrics())
         return fig
 
+    startup_s = _preload()
     w0 = time.perf_counter()
     cfg = load_robot_config(robot)
     model = RobotModel(cfg)
@@ -547,6 +573,14 @@ def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
     # bcap-sim: the controller streams over the socket; `be` stays the world (evaluation)
     rt = Runtime(be if _link is None else _link.attach(be), model=model)
     phases, fig = [], {"stiffness_n_per_m": wp.stiffness}
+    other = _taught_on(program_path)
+    if name in ("box", "door") and other is not None and other != cfg.name:
+        # joint waypoints are robot-specific: the job is taught anew for this robot, next
+        # to the given file (which stays as it is)
+        alt = program_path.parent / cfg.name / program_path.name
+        _progress(f"{program_path} was taught on {other!r}, not {cfg.name!r}: the {name} "
+                  f"job is taught for {cfg.name} in {alt}")
+        program_path = alt
     ppath = program_path if save else None
     if program_path.exists():
         prog = load_program(program_path, cfg, model, force_cap_n=CONTACT_CAP_N)
@@ -625,6 +659,7 @@ def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
     fig["program"] = str(program_path)
     fig["sim_s"] = be.time
     fig["wall_s"] = time.perf_counter() - w0
+    fig["startup_s"] = startup_s
     if plot_dir is not None:
         ex = prog.phases.get("exploration")
         fig["plots"] = [str(p) for p in plot_job(job, plot_dir, explored=None if ex is None
@@ -711,7 +746,7 @@ def run_demo(json_out: bool = False, stiffness=None, stiffness_sweep: bool = Fal
     tmp = Path(tempfile.mkdtemp(prefix="qp_cobot_demo_"))
     path = Path(program_path) if program_path else tmp / "box.json"
     fig = run_learn(path, robot, stiffness=stiffness, plot_dir=plot_dir)
-    fig["program"] = str(path)
+    fig.setdefault("program", str(path))
     if stiffness_sweep:
         base = float(fig.get("stiffness_n_per_m", 20000.0))
         per_k = {base: dict(_sweep_row(fig), passed=sweep_passed(fig))}

@@ -41,6 +41,7 @@ import itertools
 from pathlib import Path
 
 import mujoco
+import numba
 import numpy as np
 
 from ..config import TASKS_DIR
@@ -365,35 +366,21 @@ class Workpiece:
         """[N, world] resultant force of the work-piece on the tool ball (last physics
         step): the sum of the per-contact forces (the ball touches several pieces, each
         contact with its own normal)."""
-        be = self.backend
-        m, d = be.model, be.data
-        total = np.zeros(3)
-        if d.ncon == 0:
-            return total
-        ball = be.world.ball_geom_id
-        con = d.contact
-        g1, g2 = con.geom1, con.geom2
-        sign = np.where(g2 == ball, 1.0, -1.0)              # force on geom2 → on the ball
-        mine = ((g1 == ball) & np.isin(g2, self.geoms)) | ((g2 == ball) & np.isin(g1, self.geoms))
-        if not mine.any():
-            return total
-        idx = np.flatnonzero(mine)
-        adr = con.efc_address[idx]
-        simple = (con.dim[idx] == 1) & (adr >= 0)
-        if simple.any():    # frictionless (condim 1): the normal force along frame row 0
-            i1 = idx[simple]
-            fn = d.efc_force[con.efc_address[i1]]
-            total += (sign[i1] * fn) @ con.frame[i1, :3]
-        buf = np.zeros(6)
-        for i in idx[~simple]:                              # any other contact: MuJoCo's own
-            mujoco.mj_contactForce(m, d, int(i), buf)
-            total += sign[i] * (con.frame[i].reshape(3, 3).T @ buf[:3])
-        return total
+        mask = self.__dict__.get("_geom_mask")
+        if mask is None:
+            mask = np.zeros(self.backend.model.ngeom, bool)
+            mask[self.geoms] = True
+            self._geom_mask = mask
+        return resultant_on_ball(self.backend, mask)
 
     def truth_contact_force(self) -> float:
         """[N] magnitude of the resultant contact force on the tool ball (frictionless
         contact: the normal force). Evaluation only."""
         return float(np.linalg.norm(self.truth_contact_force_vector()))
+
+    def __repr__(self) -> str:
+        return (f"Workpiece({self.kind}, origin {np.round(self.origin_world, 4).tolist()} m, "
+                f"stiffness {self.stiffness:.0f} N/m)")
 
 
 def truth_resultant_force(backend, body_name: str) -> np.ndarray:
@@ -403,26 +390,75 @@ def truth_resultant_force(backend, body_name: str) -> np.ndarray:
     its neighbours' edges around it): their resultant is the contact force on the tool;
     the sum of the per-contact magnitudes (``SimBackend.truth_contact_force``) exceeds it
     by 2–5 % at 10–20 kN/m (the neighbours' tilted normals partly cancel)."""
+    m = backend.model
+    masks = backend.__dict__.setdefault("_body_geom_masks", {})
+    mask = masks.get(body_name)
+    if mask is None:
+        bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body_name)
+        if bid < 0:
+            raise KeyError(f"no body {body_name!r} in the simulated world")
+        mask = masks[body_name] = np.asarray(m.geom_bodyid == bid)
+    return resultant_on_ball(backend, mask)
+
+
+def resultant_on_ball(backend, geom_mask: np.ndarray) -> np.ndarray:
+    """[N, world] resultant force on the tool ball of the geoms where ``geom_mask`` (bool,
+    one per geom) is set, from the contacts of the last physics step. Frictionless
+    (condim 1) contacts in one compiled pass (normal force × the contact normal, frame
+    row 0); any other contact through ``mj_contactForce``."""
     m, d = backend.model, backend.data
-    bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body_name)
-    if bid < 0:
-        raise KeyError(f"no body {body_name!r} in the simulated world")
-    gs = set(np.flatnonzero(m.geom_bodyid == bid).tolist())
-    ball = backend.world.ball_geom_id
     total = np.zeros(3)
-    buf = np.zeros(6)
-    for i in range(d.ncon):
-        c = d.contact[i]
-        g1, g2 = int(c.geom1), int(c.geom2)
-        if (g1 == ball and g2 in gs) or (g2 == ball and g1 in gs):
-            mujoco.mj_contactForce(m, d, i, buf)
-            f_c = c.frame.reshape(3, 3).T @ buf[:3]     # contact frame → world
-            total += f_c if g2 == ball else -f_c
+    if d.ncon == 0:
+        return total
+    con = d.contact
+    ball = backend.world.ball_geom_id
+    geom = con.geom
+    other = _resultant_simple(geom, con.efc_address, con.dim, con.frame, d.efc_force,
+                              geom_mask, ball, total)
+    if other:                       # contacts with friction dimensions: MuJoCo's own
+        buf = np.zeros(6)
+        for i in range(d.ncon):
+            g1, g2 = int(geom[i, 0]), int(geom[i, 1])
+            if con.dim[i] != 1 and ((g1 == ball and geom_mask[g2])
+                                    or (g2 == ball and geom_mask[g1])):
+                mujoco.mj_contactForce(m, d, i, buf)
+                f_c = con.frame[i].reshape(3, 3).T @ buf[:3]
+                total += f_c if g2 == ball else -f_c
     return total
 
-    def __repr__(self) -> str:
-        return (f"Workpiece({self.kind}, origin {np.round(self.origin_world, 4).tolist()} m, "
-                f"stiffness {self.stiffness:.0f} N/m)")
+
+def warm_up() -> None:
+    """Compile (or load from cache) the compiled ground-truth kernel for MuJoCo's array
+    layouts (the contact fields are strided views of the contact struct array)."""
+    g = np.zeros((2, 4), np.int32)[:, :2]
+    i1 = np.zeros((2, 2), np.int32)[:, 0]
+    fr = np.zeros((2, 12))[:, :9]
+    _resultant_simple(g, i1, i1, fr, np.zeros(2), np.zeros(2, bool), 0, np.zeros(3))
+
+
+@numba.njit(cache=True)
+def _resultant_simple(geom, efc_address, dim, frame, efc_force, mask, ball, total):
+    """Adds the frictionless ball contacts' forces to ``total`` (world [N]); returns the
+    number of matching contacts with dim > 1 (left to the caller)."""
+    other = 0
+    for i in range(geom.shape[0]):
+        g1, g2 = geom[i, 0], geom[i, 1]
+        if g2 == ball and mask[g1]:
+            sign = 1.0                  # MuJoCo's force acts on geom2
+        elif g1 == ball and mask[g2]:
+            sign = -1.0
+        else:
+            continue
+        if dim[i] != 1:
+            other += 1
+            continue
+        a = efc_address[i]
+        if a < 0:                       # excluded contact: no force
+            continue
+        fn = sign * efc_force[a]
+        for k in range(3):
+            total[k] += fn * frame[i, k]
+    return other
 
 
 def _ball_inverse_mass(backend) -> float:

@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 from scipy.interpolate import make_interp_spline, make_splrep
@@ -350,7 +350,7 @@ class ContactRecord:
     segment: list = field(default_factory=list)      # program segment number
 
     def arrays(self) -> dict:
-        return {k: np.asarray(v) for k, v in asdict(self).items()}
+        return {f.name: np.asarray(getattr(self, f.name)) for f in fields(self)}
 
 
 @dataclass
