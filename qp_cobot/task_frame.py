@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from .wrench import cross as _cross
@@ -103,6 +104,95 @@ def rotate_towards(z_prev: np.ndarray, z_new: np.ndarray, max_angle: float) -> n
     return a * math.cos(th) + _cross(axis, a) * math.sin(th)
 
 
+_Z3 = np.zeros(3)
+
+
+def _f3(v) -> np.ndarray:
+    return np.ascontiguousarray(v, dtype=float).reshape(3)
+
+
+@numba.njit(cache=True)
+def _unit_k(v, out) -> bool:
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if not math.isfinite(n) or n < _EPS:
+        return False
+    for i in range(3):
+        out[i] = v[i] / n
+    return True
+
+
+@numba.njit(cache=True)
+def _update_kernel(z_prev, f, z_tool, p, p_end, hint, has_hint, dt, tau_n, f_min, blend,
+                   max_rate, tau_lost, use_force, out_z, out_R) -> int:
+    """:meth:`TaskFrameEstimator._update_py` (normal_from_force, rotate_towards,
+    task_frame) compiled; 0 = ok, else a degenerate case (the caller raises)."""
+    zt = np.empty(3)
+    if not _unit_k(z_tool, zt):
+        return 1
+    z = z_prev.copy()
+    nf = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+    if use_force and nf >= f_min:
+        n = np.empty(3)
+        for i in range(3):
+            n[i] = -f[i] / nf
+        if blend > 0.0:
+            for i in range(3):
+                n[i] = (1.0 - blend) * n[i] + blend * zt[i]
+        if not _unit_k(n.copy(), n):
+            return 2
+        a = min(dt / max(tau_n, dt), 1.0)
+        zn = np.empty(3)
+        if not _unit_k(z + a * (n - z), zn):
+            return 3
+        # rotate_towards(z, zn, max_rate·dt)
+        ua = np.empty(3)
+        ub = np.empty(3)
+        if not (_unit_k(z, ua) and _unit_k(zn, ub)):
+            return 4
+        c = min(1.0, max(-1.0, ua[0] * ub[0] + ua[1] * ub[1] + ua[2] * ub[2]))
+        th = max_rate * dt
+        if c >= math.cos(th):
+            z = ub
+        else:
+            ax = np.array([ua[1] * ub[2] - ua[2] * ub[1], ua[2] * ub[0] - ua[0] * ub[2],
+                           ua[0] * ub[1] - ua[1] * ub[0]])
+            na = math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
+            if na < 1e-12:
+                z = ua
+            else:
+                ax = ax / na
+                cr = np.array([ax[1] * ua[2] - ax[2] * ua[1], ax[2] * ua[0] - ax[0] * ua[2],
+                               ax[0] * ua[1] - ax[1] * ua[0]])
+                z = ua * math.cos(th) + cr * math.sin(th)
+    elif tau_lost > 0:
+        a = min(dt / tau_lost, 1.0)
+        zn = np.empty(3)
+        if not _unit_k(z + a * (zt - z), zn):
+            return 5
+        z = zn
+    # task_frame(z, p, p_end, hint)
+    zu = np.empty(3)
+    if not _unit_k(z, zu):
+        return 6
+    d = p_end - p
+    x = d - zu * (zu[0] * d[0] + zu[1] * d[1] + zu[2] * d[2])
+    if math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]) < 1e-6:
+        if not has_hint:
+            return 7
+        x = hint - zu * (zu[0] * hint[0] + zu[1] * hint[1] + zu[2] * hint[2])
+    xu = np.empty(3)
+    if not _unit_k(x, xu):
+        return 8
+    for i in range(3):
+        out_z[i] = z[i]
+        out_R[i, 0] = xu[i]
+        out_R[i, 2] = zu[i]
+    out_R[0, 1] = zu[1] * xu[2] - zu[2] * xu[1]
+    out_R[1, 1] = zu[2] * xu[0] - zu[0] * xu[2]
+    out_R[2, 1] = zu[0] * xu[1] - zu[1] * xu[0]
+    return 0
+
+
 class TaskFrameEstimator:
     """Per-cycle task frame: normal low-passed (time constant ``tau_n`` [s]) from the
     filtered force, x towards the end point. ``R_world_task`` after :meth:`update`."""
@@ -119,6 +209,28 @@ class TaskFrameEstimator:
 
     def update(self, f_low_world, z_tool_world, p_world, p_end_world, dt: float,
                use_force: bool = True) -> np.ndarray:
+        """R_world_task after one cycle: the normal low-passed towards −f̂ (rate limited
+        to ``max_rate``), or relaxed to the tool axis without usable force; x towards
+        ``p_end_world`` (:func:`task_frame`). The same equations as the Python functions
+        above, in one compiled call (this runs every control cycle of exploration)."""
+        if z_tool_world is not None:
+            hint = self.R_world_task[:, 0] if self.R_world_task is not None else _Z3
+            out_z = np.empty(3)
+            out_R = np.empty((3, 3))
+            code = _update_kernel(self.z, _f3(f_low_world), _f3(z_tool_world), _f3(p_world),
+                                  _f3(p_end_world), hint, self.R_world_task is not None,
+                                  float(dt), self.tau_n, self.f_min, self.blend,
+                                  self.max_rate, self.tau_lost, bool(use_force), out_z, out_R)
+            if code == 0:
+                self.z = out_z
+                self.R_world_task = out_R
+                return out_R
+            # a degenerate case: the Python path below raises the named error
+        return self._update_py(f_low_world, z_tool_world, p_world, p_end_world, dt,
+                               use_force)
+
+    def _update_py(self, f_low_world, z_tool_world, p_world, p_end_world, dt: float,
+                   use_force: bool = True) -> np.ndarray:
         if use_force and _norm(np.asarray(f_low_world, float)) >= self.f_min:
             n = normal_from_force(f_low_world, z_tool_world, self.f_min, self.blend)
             a = min(dt / max(self.tau_n, dt), 1.0)

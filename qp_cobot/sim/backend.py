@@ -26,6 +26,8 @@ from ..backends.base import Backend, BackendError, JointState, WrenchSample
 from ..config import RobotConfig
 from .world import FT_SIGN, SimWorld, build_world
 
+_SENSOR_OFF = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+
 
 class SimBackend(Backend):
     """A simulated robot with its wrist F/T sensor, stepped by :meth:`sync`.
@@ -158,25 +160,40 @@ class SimBackend(Backend):
                 self._apply_ext()
         k = end - self._nstep
         if k > 0:
-            self._advance(k)
+            self._advance(k, sense_last=False)
         d.time = end * self._dt    # no drift of the clock from summing timesteps
         if self._ext is not None and self._ext[2] is not None:
             self._apply_ext()
 
-    def _advance(self, k: int) -> None:
-        """k physics steps; a position reference is interpolated step by step."""
+    def _advance(self, k: int, sense_last: bool = True) -> None:
+        """k physics steps; a position reference is interpolated step by step. The sensors
+        are evaluated only in the last step when ``sense_last`` (the step whose
+        sensordata the next F/T sample reads), skipped in the others (they do not affect
+        the dynamics; MuJoCo's sensor stage costs ~7 % of a step here)."""
         m, d = self.model, self.data
-        if self._ramp is None:
-            mujoco.mj_step(m, d, k)
-            self._nstep += k
-            return
-        q_from, q_to, n0 = self._ramp
-        n = self._steps_per_cycle
-        for _ in range(k):
-            a = min((self._nstep - n0 + 1) / n, 1.0)
-            d.ctrl[self._act] = q_from + a * (q_to - q_from)
-            mujoco.mj_step(m, d)
-            self._nstep += 1
+        flags = m.opt.disableflags
+        quiet = flags | _SENSOR_OFF
+        try:
+            if self._ramp is None:
+                n_quiet = k - 1 if sense_last else k
+                if n_quiet > 0:
+                    m.opt.disableflags = quiet
+                    mujoco.mj_step(m, d, n_quiet)
+                    m.opt.disableflags = flags
+                if sense_last:
+                    mujoco.mj_step(m, d)
+                self._nstep += k
+                return
+            q_from, q_to, n0 = self._ramp
+            n = self._steps_per_cycle
+            for i in range(k):
+                a = min((self._nstep - n0 + 1) / n, 1.0)
+                d.ctrl[self._act] = q_from + a * (q_to - q_from)
+                m.opt.disableflags = flags if (sense_last and i == k - 1) else quiet
+                mujoco.mj_step(m, d)
+                self._nstep += 1
+        finally:
+            m.opt.disableflags = flags
 
     @property
     def time(self) -> float:
@@ -281,7 +298,8 @@ class SimBackend(Backend):
 
     def truth_tool_wrench(self) -> tuple[np.ndarray, np.ndarray]:
         """Noise- and offset-free wrench the tool exerts on the sensor ([N], [N·m], sensor
-        frame) at the last physics evaluation (ground truth)."""
+        frame) at the last F/T sample's physics evaluation (ground truth; the sensors are
+        evaluated only at the sample steps)."""
         d = self.data
         return (FT_SIGN * d.sensordata[self._fadr:self._fadr + 3].copy(),
                 FT_SIGN * d.sensordata[self._tadr:self._tadr + 3].copy())
