@@ -193,6 +193,13 @@ def _update_kernel(z_prev, f, z_tool, p, p_end, hint, has_hint, dt, tau_n, f_min
     return 0
 
 
+def warm_up() -> None:
+    """Load the compiled estimator step (numba cache) once."""
+    z = np.array([0.0, 0.0, 1.0])
+    _update_kernel(z, np.zeros(3), z, np.zeros(3), np.array([1.0, 0.0, 0.0]), np.zeros(3),
+                   False, 0.01, 0.03, 4.0, 0.0, 1.5, 0.3, True, np.empty(3), np.empty((3, 3)))
+
+
 class TaskFrameEstimator:
     """Per-cycle task frame: normal low-passed (time constant ``tau_n`` [s]) from the
     filtered force, x towards the end point. ``R_world_task`` after :meth:`update`."""
@@ -214,7 +221,7 @@ class TaskFrameEstimator:
         ``p_end_world`` (:func:`task_frame`). The same equations as the Python functions
         above, in one compiled call (this runs every control cycle of exploration)."""
         if z_tool_world is not None:
-            hint = self.R_world_task[:, 0] if self.R_world_task is not None else _Z3
+            hint = self.R_world_task[:, 0].copy() if self.R_world_task is not None else _Z3
             out_z = np.empty(3)
             out_R = np.empty((3, 3))
             code = _update_kernel(self.z, _f3(f_low_world), _f3(z_tool_world), _f3(p_world),

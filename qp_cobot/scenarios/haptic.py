@@ -527,10 +527,12 @@ def _preload() -> float:
     t0 = time.perf_counter()
     import toppra  # noqa: F401
 
+    from .. import task_frame
     from ..qp import _kernels
     from ..sim import workpieces
     _kernels.warm_up()
     workpieces.warm_up()
+    task_frame.warm_up()
     return time.perf_counter() - t0
 
 
