@@ -250,13 +250,8 @@ def frame_posture_normal(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
 
 
 @numba.njit(cache=True, fastmath=False)
-def frame_posture_normal_rot(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
-                             use_posture, q_t, q, k_p, dq_ff_p, w2p, diag, err, vf, vp,
-                             R_E, J_E):
-    """:func:`frame_posture_normal` with the frame task expressed in a frame E
-    (R_E = R_world_E, e.g. a moving task frame): rows J_E = blockdiag(R_Eᵀ, R_Eᵀ) J
-    (written to J_E), reference vf = ff + blockdiag(R_Eᵀ, R_Eᵀ) (gains ⊙ e_world) with the
-    feed-forward ff and the weights w2f in E coordinates. Same H, f, vp, err outputs."""
+def rotate_twist_rows(J, R_E, J_E):
+    """J_E = blockdiag(R_Eᵀ, R_Eᵀ) J: a world-aligned 6×n Jacobian's rows in frame E."""
     n = J.shape[1]
     for i in range(n):
         for r in range(3):
@@ -267,6 +262,17 @@ def frame_posture_normal_rot(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f
                 b += R_E[k, r] * J[3 + k, i]
             J_E[r, i] = a
             J_E[3 + r, i] = b
+
+
+@numba.njit(cache=True, fastmath=False)
+def frame_posture_normal_rot(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f,
+                             use_posture, q_t, q, k_p, dq_ff_p, w2p, diag, err, vf, vp,
+                             R_E, J_E):
+    """:func:`frame_posture_normal` with the frame task expressed in a frame E
+    (R_E = R_world_E, e.g. a moving task frame): rows J_E = blockdiag(R_Eᵀ, R_Eᵀ) J
+    (written to J_E), reference vf = ff + blockdiag(R_Eᵀ, R_Eᵀ) (gains ⊙ e_world) with the
+    feed-forward ff and the weights w2f in E coordinates. Same H, f, vp, err outputs."""
+    rotate_twist_rows(J, R_E, J_E)
     if use_target:
         fb = np.empty(6)
         pose_feedback(p_t, R_t, p, R, gains, np.zeros(6), err, fb)    # world
@@ -283,21 +289,6 @@ def frame_posture_normal_rot(H, f, J, p, R, use_target, p_t, R_t, gains, ff, w2f
             vf[r] = ff[r]
     return frame_posture_normal(H, f, J_E, p, R, False, p_t, R_t, gains, vf, w2f,
                                 use_posture, q_t, q, k_p, dq_ff_p, w2p, diag, err, vf, vp)
-
-
-@numba.njit(cache=True, fastmath=False)
-def rotate_twist_rows(J, R_E, J_E):
-    """J_E = blockdiag(R_Eᵀ, R_Eᵀ) J: a world-aligned 6×n Jacobian's rows in frame E."""
-    n = J.shape[1]
-    for i in range(n):
-        for r in range(3):
-            a = 0.0
-            b = 0.0
-            for k in range(3):
-                a += R_E[k, r] * J[k, i]
-                b += R_E[k, r] * J[3 + k, i]
-            J_E[r, i] = a
-            J_E[3 + r, i] = b
 
 
 @numba.njit(cache=True, fastmath=False)
