@@ -456,13 +456,17 @@ def _workpiece(name: str, backend, model, stiffness):
     raise PhaseError(f"no simulated work-piece for program {name!r} (box, door)")
 
 
-def _scene(name: str, stiffness):
+def _scene(name: str, cfg, model):
+    """The work-piece scene of a job, built at its place in front of the robot with the
+    pieces as static world geoms (the job never moves it; faster physics)."""
     from ..sim import workpieces as W
 
+    T0 = model.fk(cfg.home)
+    r = cfg.tool.ball_radius
     if name == "box":
-        return W.BOX_SCENE
+        return W.static_scene("box", W.box_origin_for(T0, r))
     if name == "door":
-        return W.DOOR_SCENE
+        return W.static_scene("door", W.door_origin_for(T0, r))
     raise PhaseError(f"no simulated work-piece for program {name!r} (box, door)")
 
 
@@ -570,7 +574,7 @@ def run_learn(program_path, robot: str = "ur5", stiffness: float | None = None,
     model = RobotModel(cfg)
     program_path = Path(program_path)
     name = program_path.stem
-    be = SimBackend(cfg, scene_files=[_scene(name, stiffness)], seed=seed)
+    be = SimBackend(cfg, scene_files=[_scene(name, cfg, model)], seed=seed)
     wp, body, contour = _workpiece(name, be, model, stiffness)
     # bcap-sim: the controller streams over the socket; `be` stays the world (evaluation)
     rt = Runtime(be if _link is None else _link.attach(be), model=model)

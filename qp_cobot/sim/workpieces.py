@@ -162,13 +162,59 @@ _HEAD = """<!-- {title}
 """
 
 
+def _pos_text(pos) -> str:
+    if pos is None:
+        return "0.4 0.1 0.2"
+    p = np.asarray(pos, float).reshape(3)
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"work-piece position must be finite, got {p}")
+    return " ".join(f"{v:.9g}" for v in p)
+
+
+def _static(head: str, geoms: str, body: str, pos: str) -> str:
+    """The scene with the pieces as *static world geoms* at ``pos`` (a ``<frame>`` in the
+    world body; the body ``body`` keeps only its origin site): MuJoCo poses static geoms
+    once at compile/reset instead of every step (the box's 90 pieces: ~2 µs of a 7 µs
+    physics step), but cannot move them afterwards — build the scene at its place
+    (:func:`static_scene`)."""
+    site = f'      <site name="{body}_origin" pos="0 0 0" size="0.003"/>\n    </body>\n'
+    return (head + site + f'    <frame pos="{pos}">\n' + geoms
+            + '\n    </frame>\n  </worldbody>\n</mujoco>\n')
+
+
+def static_scene(kind: str, origin_world) -> Path:
+    """A temporary scene file with work-piece ``kind`` (box, door) as static world geoms,
+    its origin at ``origin_world`` [m] (e.g. :func:`box_origin_for`): for runs that do not
+    move the work-piece (the haptic-learning jobs)."""
+    import tempfile
+
+    path = Path(tempfile.mkdtemp(prefix=f"qp_cobot_{kind}_")) / f"{kind}.xml"
+    if kind == "box":
+        return write_box_scene(path, origin_world, static=True)
+    if kind == "door":
+        return write_door_scene(path, origin_world, static=True)
+    raise ValueError(f"work-piece kind must be 'box' or 'door', got {kind!r}")
+
+
+def workpiece_geoms(model, kind: str) -> np.ndarray:
+    """Geom ids of work-piece ``kind``: the geoms of the body ``kind`` and, in a static
+    scene (:func:`static_scene`), the world geoms named ``<kind>_…``."""
+    bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, kind)
+    pre = f"{kind}_"
+    return np.array([g for g in range(model.ngeom)
+                     if (bid >= 0 and model.geom_bodyid[g] == bid)
+                     or (model.geom_bodyid[g] == 0 and model.geom(g).name.startswith(pre))],
+                    dtype=int)
+
+
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
 
 
-def write_box_scene(path: Path | str = BOX_SCENE) -> Path:
-    """(Re)generate ``tasks/scenes/box.xml`` from :func:`box_profile`."""
+def write_box_scene(path: Path | str = BOX_SCENE, pos=None, static: bool = False) -> Path:
+    """(Re)generate ``tasks/scenes/box.xml`` from :func:`box_profile` (``pos`` [m, world]:
+    the body origin, default 0.4 0.1 0.2; ``static``: see :func:`_static`)."""
     x, z = box_profile()
     head = _HEAD.format(title="The plastic box of haptic learning (seed Fig. 4.12): irregular "
                               "top, one up and one down step.",
@@ -177,8 +223,10 @@ def write_box_scene(path: Path | str = BOX_SCENE) -> Path:
                               "z up; the top is z = profile(x) for |y| <= 40 mm.",
                         xd=" ".join(f"{v * 1e3:.4f}" for v in x),
                         zd=" ".join(f"{v * 1e3:.4f}" for v in z), d=IMPEDANCE,
-                        pos="0.4 0.1 0.2")
+                        pos=_pos_text(pos))
     body = _pieces_xml(x, z, "box_piece")
+    if static:
+        return _write(Path(path), _static(head, body, "box", _pos_text(pos)))
     tail = '\n      <site name="box_origin" pos="0 0 0" size="0.003"/>\n    </body>\n' \
            '  </worldbody>\n</mujoco>\n'
     return _write(Path(path), head + body + tail)
@@ -219,9 +267,9 @@ def _contour_lines_xml(xc, yc, zc, name, every: int = 2) -> str:
     return "\n".join(out)
 
 
-def write_door_scene(path: Path | str = DOOR_SCENE) -> Path:
+def write_door_scene(path: Path | str = DOOR_SCENE, pos=None, static: bool = False) -> Path:
     """(Re)generate ``tasks/scenes/door.xml`` from :func:`door_profile` and
-    :func:`door_contour`."""
+    :func:`door_contour` (``pos``, ``static``: as :func:`write_box_scene`)."""
     x, z = door_profile()
     _, y = door_contour(x)
     head = _HEAD.format(title="Car-door inner panel (seed Fig. 4.18): a tilted, crowned panel "
@@ -233,11 +281,14 @@ def write_door_scene(path: Path | str = DOOR_SCENE) -> Path:
                               "only, group 3) is y = contour(x) on it.",
                         xd=" ".join(f"{v * 1e3:.4f}" for v in x),
                         zd=" ".join(f"{v * 1e3:.4f}" for v in z), d=IMPEDANCE,
-                        pos="0.4 0.1 0.2")
+                        pos=_pos_text(pos))
     head = head.replace("  </custom>", '    <numeric name="door_contour_y_mm" data="'
                         + " ".join(f"{v * 1e3:.4f}" for v in y) + '"/>\n  </custom>')
     body = _panel_pieces_xml(x, z, "door_piece", DOOR_HALF_W)
     lines = _contour_lines_xml(x, y, z + 0.0002, "door_contour")
+    if static:
+        return _write(Path(path), _static(head, body + "\n" + lines, "door",
+                                          _pos_text(pos)))
     tail = '\n      <site name="door_origin" pos="0 0 0" size="0.003"/>\n    </body>\n' \
            '  </worldbody>\n</mujoco>\n'
     return _write(Path(path), head + body + "\n" + lines + tail)
@@ -272,7 +323,8 @@ class Workpiece:
         #: [m] door: the inner contour's y at the knots xk (door frame); box: None
         self.ck = numeric("door_contour_y_mm") if kind == "door" else None
         self.half_w = BOX_HALF_W if kind == "box" else DOOR_HALF_W    # [m]
-        self.geoms = np.flatnonzero(m.geom_bodyid == self.body)
+        self.geoms = workpiece_geoms(m, kind)
+        self.static = bool(np.any(m.geom_bodyid[self.geoms] == 0))   # static world geoms
         self.stiffness = float("nan")
 
     # ------------------------------------------------------------------ placement
@@ -285,8 +337,17 @@ class Workpiece:
         o = np.asarray(origin_world, float).reshape(3)
         if not np.all(np.isfinite(o)):
             raise ValueError(f"origin_world must be finite, got {o}")
-        self.backend.model.body_pos[self.body] = o
-        mujoco.mj_forward(self.backend.model, self.backend.data)
+        m = self.backend.model
+        if self.static:
+            if np.max(np.abs(o - m.body_pos[self.body])) > 1e-9:
+                raise ValueError(
+                    f"the {self.kind}'s pieces are static world geoms at "
+                    f"{np.round(m.body_pos[self.body], 6).tolist()} m (static_scene): they "
+                    f"cannot move to {np.round(o, 6).tolist()} m after the world is built; "
+                    f"build the scene at its place")
+            return
+        m.body_pos[self.body] = o
+        mujoco.mj_forward(m, self.backend.data)
 
     # ------------------------------------------------------------------ ground truth
     def _local(self, p_world):
@@ -397,7 +458,9 @@ def truth_resultant_force(backend, body_name: str) -> np.ndarray:
         bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body_name)
         if bid < 0:
             raise KeyError(f"no body {body_name!r} in the simulated world")
-        mask = masks[body_name] = np.asarray(m.geom_bodyid == bid)
+        mask = np.zeros(m.ngeom, bool)
+        mask[workpiece_geoms(m, body_name)] = True
+        masks[body_name] = mask
     return resultant_on_ball(backend, mask)
 
 
@@ -535,8 +598,7 @@ def set_contact_stiffness(backend, k_n_per_m: float, damping_ratio: float = 0.2,
     ks = k * (1 - d) * A
     bs = C * (1 - d) * A / d
     for w in wps:
-        bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, w)
-        for g in np.flatnonzero(m.geom_bodyid == bid):
+        for g in workpiece_geoms(m, w):
             m.geom_solref[g] = (-ks, -bs)
             m.geom_solimp[g, :2] = (d, d)
     return float(C)
@@ -551,6 +613,15 @@ def box_origin_for(T_home_tcp: np.ndarray, ball_radius: float, gap: float = 0.03
     TCP along world x, its start ``gap`` [m] below the ball's lowest point, centred in y."""
     p = np.asarray(T_home_tcp, float)[:3, 3]
     return p + np.array([-back, 0.0, -(ball_radius + gap)])
+
+
+def door_origin_for(T_home_tcp: np.ndarray, ball_radius: float, gap: float = 0.03
+                    ) -> np.ndarray:
+    """[m, world] door origin for a robot: like :func:`box_origin_for`, the contour's
+    middle under the home TCP in y."""
+    _, yc = door_contour()
+    return box_origin_for(T_home_tcp, ball_radius, gap) - np.array(
+        [0.0, 0.5 * (yc.min() + yc.max()), 0.0])
 
 
 def place_box(backend, T_home_tcp: np.ndarray, ball_radius: float,
@@ -569,9 +640,7 @@ def place_door(backend, T_home_tcp: np.ndarray, ball_radius: float,
     the profile starts 0.09 m behind the TCP in x, ``gap`` [m] below the ball), the
     contour's middle under the TCP in y, and set its contact stiffness [N/m]."""
     wp = Workpiece(backend, "door")
-    _, yc = door_contour()
-    o = box_origin_for(T_home_tcp, ball_radius, gap)
-    wp.place(o - np.array([0.0, 0.5 * (yc.min() + yc.max()), 0.0]))
+    wp.place(door_origin_for(T_home_tcp, ball_radius, gap))
     wp.stiffness = DEFAULT_STIFFNESS if stiffness is None else float(stiffness)
     set_contact_stiffness(backend, wp.stiffness, kind="door")
     return wp
