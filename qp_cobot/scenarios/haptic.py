@@ -373,35 +373,14 @@ def plot_job(job: JobResult, out_dir, explored=None, fitted=None,
     plt.close(fig)
     if exploration is not None and len(exploration):      # Figs. 4.12–4.13 style
         ex = exploration
-        t = ex.t - ex.t[0]
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for k, (c, nm) in enumerate(zip("bgr", "xyz")):
-            if ex.f_task_raw is not None:
-                ax.plot(t, ex.f_task_raw[:, k], c, lw=0.4, ls="--")
-            ax.plot(t, ex.f_task_filtered[:, k], c, lw=1.6, label=f"task {nm} (filtered)")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("force on the tool [N]")
-        ax.set_title("exploration (5 mm/s): force per task axis (thin dashed: raw)")
-        ax.legend(fontsize=8)
-        files.append(out / "force_exploration.png")
-        fig.savefig(files[-1], dpi=110)
-        plt.close(fig)
+        files.append(_force_plot(plt, out / "force_exploration.png",
+                                 "exploration (5 mm/s)", ex.t - ex.t[0], ex.f_task_raw,
+                                 ex.f_task_filtered))
     for ph in (ad, rp):
         a = ph.skill.rec.arrays()
-        t = a["t"] - a["t"][0]
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for k, (c, nm) in enumerate(zip("bgr", "xyz")):
-            ax.plot(t, a["f_task_raw"][:, k], c, lw=0.4, ls="--")
-            ax.plot(t, a["f_task"][:, k], c, lw=1.6, label=f"task {nm} (filtered)")
-        n = min(len(t), len(ph.truth["f_true"]))
-        ax.plot(t[:n], -ph.truth["f_true"][:n], "k", lw=0.8, label="−true normal force")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("force on the tool [N]")
-        ax.set_title(f"{ph.name}: force per task axis (thin dashed: raw)")
-        ax.legend(fontsize=8)
-        files.append(out / f"force_{ph.name}.png")
-        fig.savefig(files[-1], dpi=110)
-        plt.close(fig)
+        files.append(_force_plot(plt, out / f"force_{ph.name}.png", ph.name,
+                                 a["t"] - a["t"][0], a["f_task_raw"], a["f_task"],
+                                 ph.truth["f_true"]))
     a = rp.skill.rec.arrays()
     n = min(len(a["t"]), len(rp.truth["p_true"]))
     e = rp.truth["p_true"][:n] - a["p_ref"][:n]
@@ -418,6 +397,26 @@ def plot_job(job: JobResult, out_dir, explored=None, fitted=None,
     fig.savefig(files[-1], dpi=110)
     plt.close(fig)
     return files
+
+
+def _force_plot(plt, path: Path, what: str, t, f_raw, f_filtered, f_true=None) -> Path:
+    """Figs. 4.12–4.17 style: the force on the tool per task axis [N], raw (thin dashed)
+    and filtered (4.1), with −the true normal force when given."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for k, (c, nm) in enumerate(zip("bgr", "xyz")):
+        if f_raw is not None:
+            ax.plot(t, f_raw[:, k], c, lw=0.4, ls="--")
+        ax.plot(t, f_filtered[:, k], c, lw=1.6, label=f"task {nm} (filtered)")
+    if f_true is not None:
+        n = min(len(t), len(f_true))
+        ax.plot(t[:n], -f_true[:n], "k", lw=0.8, label="−true normal force")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("force on the tool [N]")
+    ax.set_title(f"{what}: force per task axis (thin dashed: raw)")
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def summary_table(fig: dict) -> str:
