@@ -528,6 +528,8 @@ def _preload() -> float:
     compiled kernels loaded from numba's cache and the libraries imported lazily (toppra,
     which imports matplotlib). ``wall_s`` is the job itself; ``startup_s`` this."""
     t0 = time.perf_counter()
+    _progress("loading the compiled kernels (the first run after installing compiles "
+              "them with numba: ~20 s)")
     import toppra  # noqa: F401
 
     from .. import task_frame
