@@ -367,7 +367,7 @@ def plot_job(job: JobResult, out_dir, explored=None, fitted=None,
     top.set_xlabel("x [mm]")
     top.set_ylabel("y [mm]")
     top.set_title("top view (x–y)")
-    fig.tight_layout()
+    fig.tight_layout(w_pad=4.0)
     files.append(out / "paths_3d.png")
     fig.savefig(files[-1], dpi=110)
     plt.close(fig)
