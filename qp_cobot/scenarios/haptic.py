@@ -78,14 +78,17 @@ class TruthRecorder:
         self.f, self.p, self.t = [], [], []
         # the resultant of the body's contacts on the ball (the polyline work-pieces touch
         # it with several contacts, each with its own normal); a geom name: its own force
-        self._resultant = mujoco.mj_name2id(backend.model, mujoco.mjtObj.mjOBJ_BODY,
-                                            contact_body) >= 0
+        self._mask = None
+        if mujoco.mj_name2id(backend.model, mujoco.mjtObj.mjOBJ_BODY, contact_body) >= 0:
+            from ..sim.workpieces import body_geom_mask
+
+            self._mask = body_geom_mask(backend.model, contact_body)
 
     def _force(self) -> float:
-        if self._resultant:
-            from ..sim.workpieces import truth_resultant_force
+        if self._mask is not None:
+            from ..sim.workpieces import resultant_on_ball
 
-            return float(np.linalg.norm(truth_resultant_force(self.backend, self.body)))
+            return float(np.linalg.norm(resultant_on_ball(self.backend, self._mask)))
         return self.backend.truth_contact_force(self.body)
 
     def __call__(self, ctx):

@@ -71,6 +71,7 @@ class SimBackend(Backend):
         self._std_t = float(cfg.sensor.noise_torque_std)
         self._velocity = cfg.command_interface == "velocity"
         self._ext: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        self._site_ids: dict[str, int] = {}      # site name → id (truth_site_pose)
         self.reset(q0)
 
     # ------------------------------------------------------------------ setup
@@ -253,13 +254,12 @@ class SimBackend(Backend):
 
     def truth_site_pose(self, name: str) -> np.ndarray:
         """Ground-truth 4×4 pose of a MuJoCo site in the world frame, at the current time."""
-        sids = self.__dict__.setdefault("_site_ids", {})
-        sid = sids.get(name)
+        sid = self._site_ids.get(name)
         if sid is None:
             sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, name)
             if sid < 0:
                 raise KeyError(f"no site {name!r} in the simulated world")
-            sids[name] = sid
+            self._site_ids[name] = sid
         mujoco.mj_kinematics(self.model, self.data)
         T = np.eye(4)
         T[:3, :3] = self.data.site_xmat[sid].reshape(3, 3)

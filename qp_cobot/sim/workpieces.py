@@ -324,6 +324,7 @@ class Workpiece:
         self.ck = numeric("door_contour_y_mm") if kind == "door" else None
         self.half_w = BOX_HALF_W if kind == "box" else DOOR_HALF_W    # [m]
         self.geoms = workpiece_geoms(m, kind)
+        self.geom_mask = body_geom_mask(m, kind)              # one flag per geom
         self.static = bool(np.any(m.geom_bodyid[self.geoms] == 0))   # static world geoms
         self.stiffness = float("nan")
 
@@ -427,12 +428,7 @@ class Workpiece:
         """[N, world] resultant force of the work-piece on the tool ball (last physics
         step): the sum of the per-contact forces (the ball touches several pieces, each
         contact with its own normal)."""
-        mask = self.__dict__.get("_geom_mask")
-        if mask is None:
-            mask = np.zeros(self.backend.model.ngeom, bool)
-            mask[self.geoms] = True
-            self._geom_mask = mask
-        return resultant_on_ball(self.backend, mask)
+        return resultant_on_ball(self.backend, self.geom_mask)
 
     def truth_contact_force(self) -> float:
         """[N] magnitude of the resultant contact force on the tool ball (frictionless
@@ -451,17 +447,17 @@ def truth_resultant_force(backend, body_name: str) -> np.ndarray:
     its neighbours' edges around it): their resultant is the contact force on the tool;
     the sum of the per-contact magnitudes (``SimBackend.truth_contact_force``) exceeds it
     by 2–5 % at 10–20 kN/m (the neighbours' tilted normals partly cancel)."""
-    m = backend.model
-    masks = backend.__dict__.setdefault("_body_geom_masks", {})
-    mask = masks.get(body_name)
-    if mask is None:
-        bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body_name)
-        if bid < 0:
-            raise KeyError(f"no body {body_name!r} in the simulated world")
-        mask = np.zeros(m.ngeom, bool)
-        mask[workpiece_geoms(m, body_name)] = True
-        masks[body_name] = mask
-    return resultant_on_ball(backend, mask)
+    return resultant_on_ball(backend, body_geom_mask(backend.model, body_name))
+
+
+def body_geom_mask(model, body_name: str) -> np.ndarray:
+    """Flags (one per geom) of the geoms of scene body ``body_name`` (and of its static
+    world pieces, :func:`workpiece_geoms`) for :func:`resultant_on_ball`."""
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body_name) < 0:
+        raise KeyError(f"no body {body_name!r} in the simulated world")
+    mask = np.zeros(model.ngeom, bool)
+    mask[workpiece_geoms(model, body_name)] = True
+    return mask
 
 
 def resultant_on_ball(backend, geom_mask: np.ndarray) -> np.ndarray:

@@ -256,13 +256,6 @@ class PathTable:
         i, a = self._iu(s)
         return self.W[i] + a * (self.W[i + 1] - self.W[i])
 
-    @staticmethod
-    def _ortho(M):
-        x = M[:, 0] / np.linalg.norm(M[:, 0])
-        z = M[:, 2] - x * float(x @ M[:, 2])
-        z /= np.linalg.norm(z)
-        return np.column_stack((x, np.cross(z, x), z))
-
     def rotation(self, s):
         i, a = self._iu(s)
         return _lerp_ortho(self.Rm, i, a)
